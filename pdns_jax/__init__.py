@@ -4,5 +4,7 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
+from pdns_jax.graph import adjacency  # noqa: E402
+
 __version__ = "0.1.0"
-__all__ = ["__version__"]
+__all__ = ["__version__", "adjacency"]
