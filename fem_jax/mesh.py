@@ -52,7 +52,8 @@ class StructuredMesh:
                 raise ValueError(f"StructuredMesh: {name} must be finite and > 0, got {value!r}")
         for name in ("x0", "y0"):
             if not np.isfinite(getattr(self, name)):
-                raise ValueError(f"StructuredMesh: {name} must be finite, got {getattr(self, name)!r}")
+                value = getattr(self, name)
+                raise ValueError(f"StructuredMesh: {name} must be finite, got {value!r}")
 
     @classmethod
     def unit_elements(cls, nelx: int, nely: int) -> StructuredMesh:
@@ -146,7 +147,7 @@ class StructuredMesh:
         return ids if ids.size else np.array([int(np.argmin(d))])
 
     def edge_nodes(self, edge: str) -> np.ndarray:
-        """Ids of the nodes on one edge of the rectangle: ``left``, ``right``, ``bottom``, ``top``."""
+        """Ids of the nodes on one edge: ``left``, ``right``, ``bottom`` or ``top``."""
         if edge not in _EDGES:
             raise ValueError(f"edge must be one of {_EDGES}, got {edge!r}")
         x1, y1 = self.x0 + self.width, self.y0 + self.height

@@ -12,7 +12,8 @@ Register a new feature with ``@register("name", needs_density=...)``; choose a d
 
 from __future__ import annotations
 
-from typing import Callable, NamedTuple
+from collections.abc import Callable
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp

@@ -55,7 +55,9 @@ class DesignSpace:
             raise ValueError(f"DesignSpace: n_max must be an integer >= 2, got {self.n_max!r}")
         xmin, xmax, ymin, ymax = (float(b) for b in self.bounds)
         if not (np.isfinite([xmin, xmax, ymin, ymax]).all() and xmax > xmin and ymax > ymin):
-            raise ValueError(f"DesignSpace: bounds must be (xmin<xmax, ymin<ymax), got {self.bounds}")
+            raise ValueError(
+                f"DesignSpace: bounds must be (xmin<xmax, ymin<ymax), got {self.bounds}"
+            )
         if not (0.0 < self.d_max <= 1.0):
             raise ValueError(f"DesignSpace: d_max must lie in (0, 1], got {self.d_max!r}")
         if not (np.isfinite(self.th_max) and self.th_max > 0):
@@ -63,7 +65,8 @@ class DesignSpace:
         fixed = np.asarray(self.fixed_genes, dtype=float).reshape(-1, N_GENES)
         if fixed.shape[0] >= self.n_max:
             raise ValueError(
-                f"DesignSpace: {fixed.shape[0]} fixed nodes leave no free node with n_max={self.n_max}"
+                f"DesignSpace: {fixed.shape[0]} fixed nodes leave no free node "
+                f"with n_max={self.n_max}"
             )
         if fixed.size and not ((fixed >= 0).all() and (fixed <= 1).all()):
             raise ValueError(f"DesignSpace: fixed_genes must lie in [0, 1], got {self.fixed_genes}")

@@ -46,4 +46,5 @@ def test_clipping_and_svg_export(tmp_path):
     path = tmp_path / "design.svg"
     write_svg(shape, path, region=region)
     root = ET.parse(path).getroot()
-    assert root.tag.endswith("svg") and len(root.findall(".//{http://www.w3.org/2000/svg}path")) >= 2
+    paths = root.findall(".//{http://www.w3.org/2000/svg}path")
+    assert root.tag.endswith("svg") and len(paths) >= 2

@@ -21,7 +21,8 @@ def brute_force_adjacency(nodes, alive, d_max, extent):
         for j in range(n):
             if i == j or not (alive[i] and alive[j]):
                 continue
-            dist = np.hypot((nodes[i, 0] - nodes[j, 0]) * width, (nodes[i, 1] - nodes[j, 1]) * height)
+            dx, dy = (nodes[i, :2] - nodes[j, :2]) * (width, height)
+            dist = np.hypot(dx, dy)
             adj[i, j] = (dist / diag + nodes[i, 2] * nodes[j, 2]) / d_max < 1.0
     return adj
 

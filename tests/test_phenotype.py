@@ -156,7 +156,8 @@ def test_degenerate_beams_are_finite():
         return jnp.sum(densities(one_beam_graph(a, point, th), rast))
 
     for th in [0.0, 1.0]:
-        value, grads = jax.jit(jax.value_and_grad(total, argnums=(0, 1)))(point, th)  # zero-length beam
+        # a zero-length beam (a disc), and a zero-thickness one
+        value, grads = jax.jit(jax.value_and_grad(total, argnums=(0, 1)))(point, th)
         assert np.isfinite(value) and all(np.isfinite(g).all() for g in grads)
     disc = float(total(point, 1.0)) * 0.5 * 0.5
     assert abs(disc - np.pi * 0.25) / (np.pi * 0.25) < 0.05
