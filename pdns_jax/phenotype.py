@@ -69,7 +69,7 @@ class Rasteriser:
       subsamples: sub-cells per element and axis (>= 1); the union error at joints and the cap
         error of thin beams fall roughly as ``1 / subsamples**2``, the cost grows as
         ``subsamples**2``.
-      max_beams: edges rasterised per design (>= 1), or None for ``4 * n_max``.
+      max_beams: edges rasterised per design (>= 1), or None for ``6 * n_max``.
       max_pairs: (tile, beam) pairs per design (>= 1), or None for ``6 * n_tiles``.
     """
 
@@ -117,7 +117,7 @@ class Rasteriser:
     def beam_slots(self, n_max: int) -> int:
         """Edges rasterised per design of ``n_max`` nodes."""
         all_pairs = n_max * (n_max - 1) // 2
-        return min(all_pairs, self.max_beams if self.max_beams is not None else 4 * n_max)
+        return min(all_pairs, self.max_beams if self.max_beams is not None else 6 * n_max)
 
     def pair_slots(self) -> int:
         """(tile, beam) pairs evaluated per design."""
@@ -192,7 +192,8 @@ def _work_list(graph: Graph, rasteriser: Rasteriser):
     """The packed beams and the (tile, beam) pairs to evaluate, sorted by tile.
 
     Returns ``(starts, ends, radii)``, tile ids ``[K]``, beam ids ``[K]``, a mask ``[K]`` of
-    the pairs in use, and the overflow: edges beyond the beam slots plus pairs beyond ``K``.
+    the pairs in use, the overflow (edges beyond the beam slots plus pairs beyond ``K``), and
+    the counts ``(edges, pairs)`` before truncation.
     """
     slots = rasteriser.beam_slots(graph.adjacency.shape[0])
     starts, ends, radii, active, n_active = _beams(graph, slots)
@@ -204,12 +205,19 @@ def _work_list(graph: Graph, rasteriser: Rasteriser):
     n_pairs = jnp.sum(reach)
     in_use = jnp.arange(k) < n_pairs
     overflow = jnp.maximum(n_active - slots, 0) + jnp.maximum(n_pairs - k, 0)
-    return (starts, ends, radii), flat // slots, flat % slots, in_use, overflow.astype(jnp.int32)
+    return (starts, ends, radii), flat // slots, flat % slots, in_use, overflow.astype(jnp.int32), (
+        n_active, n_pairs)
 
 
 def edge_overflow(graph: Graph, rasteriser: Rasteriser) -> jax.Array:
     """Int scalar: edges plus (tile, beam) pairs the rasteriser had to leave out (0: exact)."""
     return _work_list(graph, rasteriser)[4]
+
+
+def work_needed(graph: Graph, rasteriser: Rasteriser):
+    """Int scalars ``(edges, pairs)``: the caps this design needs to be rasterised exactly
+    (``max_beams >= edges``; ``max_pairs >= pairs`` once the beams all fit)."""
+    return _work_list(graph, rasteriser)[5]
 
 
 def densities(graph: Graph, rasteriser: Rasteriser) -> jax.Array:
@@ -219,7 +227,7 @@ def densities(graph: Graph, rasteriser: Rasteriser) -> jax.Array:
     node positions and thicknesses (through ``graph.positions`` and ``graph.thickness``).
     """
     mesh, s, t = rasteriser.mesh, rasteriser.subsamples, rasteriser.tile
-    (starts, ends, radii), tile_id, beam_id, in_use, _ = _work_list(graph, rasteriser)
+    (starts, ends, radii), tile_id, beam_id, in_use, _, _ = _work_list(graph, rasteriser)
     points = jnp.asarray(rasteriser._points, dtype=starts.dtype)
     hx, hy = mesh.hx / s, mesh.hy / s
 

@@ -15,6 +15,7 @@ from pdns_jax.phenotype import (
     design_densities,
     edge_overflow,
     volume_fraction,
+    work_needed,
 )
 
 # The grasping domain of SPEC: D = [0, 50] x [-18, 8] mm minus the large object (r = 17.5 mm at
@@ -123,6 +124,13 @@ def test_overflow_is_reported():
     assert int(edge_overflow(graph, Rasteriser(MESH, REGION))) == 0
     assert int(edge_overflow(graph, Rasteriser(MESH, REGION, max_pairs=10))) > 0
     assert int(edge_overflow(graph, Rasteriser(MESH, REGION, max_beams=2))) > 0
+    edges, pairs = (int(v) for v in work_needed(graph, Rasteriser(MESH, REGION)))
+    assert edges == int(graph.adjacency.sum()) // 2
+    tight = Rasteriser(MESH, REGION, max_beams=edges, max_pairs=pairs)
+    assert int(edge_overflow(graph, tight)) == 0
+    np.testing.assert_allclose(densities(graph, tight), densities(graph, Rasteriser(MESH, REGION)))
+    short = Rasteriser(MESH, REGION, max_beams=edges, max_pairs=pairs - 1)
+    assert int(edge_overflow(graph, short)) == 1
 
 
 def test_gradient_of_volume_fraction_matches_finite_differences():
