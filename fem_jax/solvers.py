@@ -1,0 +1,295 @@
+"""Exact solver for symmetric positive-definite systems assembled on the structured mesh.
+
+Contract of :func:`solve_spd` (one design; batch with ``jax.vmap``)::
+
+    u, status = solve_spd(mesh, element_matrices, fixed_dofs, rhs, spring_diag=None)
+
+* ``element_matrices`` float64 ``[n_elements, 8, 8]``: symmetric element matrices in the DOF order
+  of ``mesh.element_dofs`` (only their lower block triangle is read). Global matrix
+  ``K = sum_e P_e^T K_e P_e + diag(spring_diag)``.
+* ``fixed_dofs`` bool ``[n_dofs]``: Dirichlet DOFs, eliminated exactly. **The solution there is
+  the value of ``rhs`` at those DOFs** (prescribed displacements; pass zeros there for fixed
+  supports). On free DOFs ``rhs`` is the load: ``(K u)_free = rhs_free``.
+* ``spring_diag`` float64 ``[n_dofs]`` or ``None``: grounded springs added to the diagonal of K.
+* Returns ``u`` float64 ``[n_dofs]`` and an int32 ``status`` (:class:`SolveStatus`): 0 = ok;
+  1 = the matrix is not numerically positive definite on the free DOFs (a pivot is
+  non-positive, non-finite or below ``pivot_tol`` times its diagonal entry: a zero-stiffness or
+  floating part); 2 = the relative residual ``||rhs_free - (K u)_free|| / ||rhs_free||``
+  (after ``refine`` steps of iterative refinement) exceeds ``rtol``. ``u`` is all zeros when
+  ``status == 1`` and always finite; gradients are zero for failed solves.
+
+Method: when DOFs are ordered strip by strip (node columns if ``nelx >= nely``, else node rows),
+the assembled matrix is block tridiagonal with ``n_strips = max(nelx, nely) + 1`` diagonal blocks
+of size ``b = 2 (min(nelx, nely) + 1)``. A block Cholesky factorisation (``lax.scan`` over the
+strips, dense Cholesky and triangular solves on ``b x b`` blocks) is exact like a sparse direct
+solver, so it keeps its accuracy on void-heavy designs at stiffness contrast 1e-9 where
+preconditioned iterative solvers stall, and it batches over designs with ``vmap`` on CPU and GPU.
+Cost per design: about ``2.3 b^3 n_strips`` flops, memory ``3 b^2 n_strips`` floats. The choice
+is measured against CHOLMOD and SuperLU in ``benchmarks/linear_throughput.py``.
+
+Gradients: ``solve_spd`` has a custom VJP (adjoint method) that reuses the factorisation: with
+``A lambda = g``, ``dL/dK_e = -(lambda_free)_e u_e^T``, ``dL/d spring_diag = -lambda_free * u``,
+``dL/d rhs = lambda_free + fixed * (g - K lambda_free)``. The element-matrix cotangent is exact
+for symmetric perturbations of ``K_e`` (e.g. ``K_e = E_e K_0``), the only kind a symmetric
+problem has.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import functools
+
+import jax
+import jax.numpy as jnp
+import jax.scipy.linalg as jsl
+import numpy as np
+
+from fem_jax.mesh import StructuredMesh
+
+__all__ = ["SolveStatus", "solve_spd", "matvec", "block_layout"]
+
+
+class SolveStatus(enum.IntEnum):
+    """Result codes of :func:`solve_spd` (per design, never an exception)."""
+
+    OK = 0
+    NOT_POSITIVE_DEFINITE = 1
+    INACCURATE = 2
+
+
+@dataclasses.dataclass(frozen=True)
+class BlockLayout:
+    """Static index maps from mesh DOFs to the block-tridiagonal ordering.
+
+    Attributes:
+      n_blocks, block_size: number and size of the diagonal blocks.
+      perm: int ``[n_dofs]``, ``perm[p]`` = mesh DOF at block position ``p = k * b + l``.
+      pos: int ``[n_dofs]``, the inverse of ``perm`` (block position of each mesh DOF).
+      scatter: int ``[n_elements * 64]``, flat target of each element-matrix entry ``(e, i, j)``
+        in the buffer ``[D (n_blocks b b) | B ((n_blocks - 1) b b) | discard (1)]`` where ``D``
+        holds the diagonal blocks and ``B[k] = A[block k + 1, block k]``; upper-triangle blocks
+        go to the discard slot.
+    """
+
+    n_blocks: int
+    block_size: int
+    perm: np.ndarray
+    pos: np.ndarray
+    scatter: np.ndarray
+
+
+@functools.lru_cache(maxsize=32)
+def block_layout(mesh: StructuredMesh) -> BlockLayout:
+    """Block-tridiagonal layout of ``mesh`` (strips along the longer side; cached)."""
+    nx1, ny1 = mesh.nelx + 1, mesh.nely + 1
+    iy, ix = np.divmod(np.arange(mesh.n_nodes), nx1)
+    if mesh.nelx >= mesh.nely:  # strips are node columns
+        nb, bsz, blk, loc = nx1, 2 * ny1, ix, iy
+    else:  # strips are node rows
+        nb, bsz, blk, loc = ny1, 2 * nx1, iy, ix
+    pos = np.empty(mesh.n_dofs, dtype=np.int64)
+    pos[0::2] = blk * bsz + 2 * loc
+    pos[1::2] = blk * bsz + 2 * loc + 1
+    perm = np.argsort(pos)
+
+    epos = pos[mesh.element_dofs]  # [n_el, 8]
+    k, l = np.divmod(epos, bsz)
+    ki, kj = k[:, :, None], k[:, None, :]
+    li, lj = l[:, :, None], l[:, None, :]
+    n_d = nb * bsz * bsz
+    diag_t = (ki * bsz + li) * bsz + lj
+    off_t = n_d + (kj * bsz + li) * bsz + lj
+    discard = n_d + (nb - 1) * bsz * bsz
+    target = np.where(ki == kj, diag_t, np.where(ki == kj + 1, off_t, discard))
+    return BlockLayout(
+        nb, bsz, perm.astype(np.int32), pos.astype(np.int32), target.reshape(-1).astype(np.int32)
+    )
+
+
+def matvec(mesh: StructuredMesh, element_matrices, u, spring_diag=None):
+    """``K u`` for the assembled matrix, matrix-free: float64 ``[n_dofs]``."""
+    edofs = jnp.asarray(mesh.element_dofs)
+    ke_u = jnp.einsum("eij,ej->ei", element_matrices, u[edofs])
+    out = jnp.zeros(mesh.n_dofs, ke_u.dtype).at[edofs.reshape(-1)].add(ke_u.reshape(-1))
+    return out if spring_diag is None else out + spring_diag * u
+
+
+def _assemble_blocks(layout: BlockLayout, element_matrices, spring_diag, free_p):
+    """Diagonal blocks ``D [nb, b, b]`` and sub-diagonal blocks ``B [nb-1, b, b]`` of the
+    eliminated matrix ``F K F + (I - F)`` in block order (``free_p`` float ``[nb * b]``)."""
+    nb, bsz = layout.n_blocks, layout.block_size
+    size = nb * bsz * bsz + (nb - 1) * bsz * bsz + 1
+    buf = jnp.zeros(size, element_matrices.dtype)
+    buf = buf.at[jnp.asarray(layout.scatter)].add(element_matrices.reshape(-1))
+    d = buf[: nb * bsz * bsz].reshape(nb, bsz, bsz)
+    b = buf[nb * bsz * bsz : -1].reshape(nb - 1, bsz, bsz)
+    fb = free_p.reshape(nb, bsz)
+    eye = jnp.eye(bsz, dtype=d.dtype)
+    d = d + eye * spring_diag.reshape(nb, bsz)[:, None, :]
+    d = fb[:, :, None] * d * fb[:, None, :] + eye * (1.0 - fb)[:, None, :]
+    b = fb[1:, :, None] * b * fb[:-1, None, :]
+    return d, b
+
+
+def _factor(d, b, pivot_tol):
+    """Block Cholesky: lower factors ``L_kk [nb, b, b]`` and a positive-definiteness flag."""
+
+    def step(s, xs):
+        d_next, b_k = xs
+        lkk = jnp.linalg.cholesky(s)
+        w = jsl.solve_triangular(lkk, b_k.T, lower=True)  # L_kk^{-1} B_k^T
+        return d_next - w.T @ w, lkk
+
+    s_last, lkks = jax.lax.scan(step, d[0], (d[1:], b))
+    lkks = jnp.concatenate([lkks, jnp.linalg.cholesky(s_last)[None]], axis=0)
+    piv = jnp.diagonal(lkks, axis1=1, axis2=2) ** 2
+    ok = jnp.all(piv > pivot_tol * jnp.diagonal(d, axis1=1, axis2=2))  # False on NaN
+    return lkks, ok
+
+
+def _block_solve(lkks, b, rhs_blocks):
+    """Solve with the block factors: ``rhs_blocks [nb, b] -> x [nb, b]``."""
+
+    # Forward: z_k = L_kk^{-1} (r_k - L_{k,k-1} z_{k-1}), L_{k,k-1} = B_{k-1} L_{k-1,k-1}^{-T}.
+    def fwd_step(carry, xs):
+        z_prev, l_prev = carry
+        lkk, b_prev, r = xs
+        y = jsl.solve_triangular(l_prev, z_prev, lower=True, trans=1)
+        z = jsl.solve_triangular(lkk, r - b_prev @ y, lower=True)
+        return (z, lkk), z
+
+    z0 = jsl.solve_triangular(lkks[0], rhs_blocks[0], lower=True)
+    _, zs = jax.lax.scan(fwd_step, (z0, lkks[0]), (lkks[1:], b, rhs_blocks[1:]))
+    zs = jnp.concatenate([z0[None], zs], axis=0)
+
+    # Backward: x_k = L_kk^{-T} (z_k - L_kk^{-1} B_k^T x_{k+1}).
+    def bwd_step(x_next, xs):
+        lkk, b_k, z = xs
+        t = jsl.solve_triangular(lkk, b_k.T @ x_next, lower=True)
+        x = jsl.solve_triangular(lkk, z - t, lower=True, trans=1)
+        return x, x
+
+    x_last = jsl.solve_triangular(lkks[-1], zs[-1], lower=True, trans=1)
+    _, xs = jax.lax.scan(bwd_step, x_last, (lkks[:-1], b, zs[:-1]), reverse=True)
+    return jnp.concatenate([xs, x_last[None]], axis=0)
+
+
+def _check(mesh, element_matrices, fixed_dofs, rhs, spring_diag):
+    if not isinstance(mesh, StructuredMesh):
+        raise ValueError(f"solve_spd: mesh must be a StructuredMesh, got {type(mesh).__name__}")
+    n_el, n_dofs = mesh.n_elements, mesh.n_dofs
+    if element_matrices.shape[-3:] != (n_el, 8, 8):
+        raise ValueError(
+            f"solve_spd: element_matrices must be [{n_el}, 8, 8], got {element_matrices.shape}"
+        )
+    for name, arr in (("fixed_dofs", fixed_dofs), ("rhs", rhs), ("spring_diag", spring_diag)):
+        if arr is not None and arr.shape[-1:] != (n_dofs,):
+            raise ValueError(f"solve_spd: {name} must be [{n_dofs}], got {arr.shape}")
+
+
+def solve_spd(
+    mesh: StructuredMesh,
+    element_matrices,
+    fixed_dofs,
+    rhs,
+    spring_diag=None,
+    *,
+    refine: int = 1,
+    rtol: float = 1e-8,
+    pivot_tol: float = 1e-14,
+):
+    """Solve ``K u = rhs`` on the free DOFs with ``u = rhs`` on ``fixed_dofs`` (see module doc).
+
+    Args:
+      mesh: the static mesh.
+      element_matrices: float64 ``[n_elements, 8, 8]``, symmetric.
+      fixed_dofs: bool ``[n_dofs]``, Dirichlet DOFs.
+      rhs: float64 ``[n_dofs]``: loads on free DOFs, prescribed values on fixed DOFs.
+      spring_diag: float64 ``[n_dofs]`` grounded spring stiffnesses, or ``None``.
+      refine: steps of iterative refinement with the same factors (static).
+      rtol: relative residual above which ``status = INACCURATE``.
+      pivot_tol: a pivot below ``pivot_tol`` times its diagonal entry means not positive definite.
+
+    Returns:
+      ``(u, status)``: float64 ``[n_dofs]`` (finite), int32 scalar :class:`SolveStatus`.
+
+    Example::
+
+        u, status = jax.jit(lambda ke, f: solve_spd(mesh, ke, fixed, f))(ke, f)
+    """
+    element_matrices = jnp.asarray(element_matrices)
+    fixed_dofs, rhs = jnp.asarray(fixed_dofs), jnp.asarray(rhs)
+    _check(mesh, element_matrices, fixed_dofs, rhs, spring_diag)
+    dtype = jnp.result_type(element_matrices.dtype, rhs.dtype)
+    springs = jnp.zeros(mesh.n_dofs, dtype) if spring_diag is None else jnp.asarray(spring_diag)
+    free = 1.0 - fixed_dofs.astype(dtype)
+    return _solve(
+        mesh, int(refine), float(rtol), float(pivot_tol),
+        element_matrices.astype(dtype), free, rhs.astype(dtype), springs.astype(dtype),
+    )
+
+
+def _apply(mesh, ke, springs, free, x):
+    """Eliminated operator ``A x = F K F x + (I - F) x``."""
+    return free * matvec(mesh, ke, free * x, springs) + (1.0 - free) * x
+
+
+def _inverse(layout, lkks, b, v):
+    """``A^{-1} v`` from the block factors, in mesh DOF order."""
+    nb, bsz = layout.n_blocks, layout.block_size
+    x = _block_solve(lkks, b, v[jnp.asarray(layout.perm)].reshape(nb, bsz))
+    return x.reshape(-1)[jnp.asarray(layout.pos)]
+
+
+def _refined_solve(mesh, layout, lkks, b, refine, ke, springs, free, v):
+    x = _inverse(layout, lkks, b, v)
+    for _ in range(refine):
+        x = x + _inverse(layout, lkks, b, v - _apply(mesh, ke, springs, free, x))
+    return x
+
+
+def _forward(mesh, refine, rtol, pivot_tol, ke, free, rhs, springs):
+    layout = block_layout(mesh)
+    perm = jnp.asarray(layout.perm)
+    d, b = _assemble_blocks(layout, ke, springs[perm], free[perm])
+    lkks, ok = _factor(d, b, pivot_tol)
+    fixed = 1.0 - free
+    bvec = free * (rhs - matvec(mesh, ke, fixed * rhs, springs)) + fixed * rhs
+    u = _refined_solve(mesh, layout, lkks, b, refine, ke, springs, free, bvec)
+    ok = ok & jnp.all(jnp.isfinite(u))
+    res = jnp.linalg.norm(bvec - _apply(mesh, ke, springs, free, u))
+    rel = res / jnp.maximum(jnp.linalg.norm(bvec), jnp.finfo(u.dtype).tiny)
+    status = jnp.where(
+        ok,
+        jnp.where(rel <= rtol, SolveStatus.OK, SolveStatus.INACCURATE),
+        SolveStatus.NOT_POSITIVE_DEFINITE,
+    ).astype(jnp.int32)
+    u = jnp.where(ok, u, 0.0)
+    return (u, status), (lkks, b)
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(0, 1, 2, 3))
+def _solve(mesh, refine, rtol, pivot_tol, ke, free, rhs, springs):
+    return _forward(mesh, refine, rtol, pivot_tol, ke, free, rhs, springs)[0]
+
+
+def _solve_fwd(mesh, refine, rtol, pivot_tol, ke, free, rhs, springs):
+    (u, status), (lkks, b) = _forward(mesh, refine, rtol, pivot_tol, ke, free, rhs, springs)
+    return (u, status), (ke, free, springs, u, status, lkks, b)
+
+
+def _solve_bwd(mesh, refine, rtol, pivot_tol, saved, cotangents):
+    ke, free, springs, u, status, lkks, b = saved
+    g = cotangents[0]
+    lam = _refined_solve(mesh, block_layout(mesh), lkks, b, refine, ke, springs, free, g)
+    lam = jnp.where(status == SolveStatus.NOT_POSITIVE_DEFINITE, 0.0, lam)
+    lf = free * lam
+    edofs = jnp.asarray(mesh.element_dofs)
+    d_ke = -lf[edofs][:, :, None] * u[edofs][:, None, :]
+    d_springs = -lf * u
+    d_rhs = lf + (1.0 - free) * (g - matvec(mesh, ke, lf, springs))
+    return d_ke, jnp.zeros_like(free), d_rhs, d_springs
+
+
+_solve.defvjp(_solve_fwd, _solve_bwd)
