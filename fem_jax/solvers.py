@@ -133,45 +133,54 @@ def _assemble_blocks(layout: BlockLayout, element_matrices, spring_diag, free_p)
 
 
 def _factor(d, b, pivot_tol):
-    """Block Cholesky: lower factors ``L_kk [nb, b, b]`` and a positive-definiteness flag."""
+    """Block Cholesky ``A = L L^T`` with ``L_kk`` lower and ``L_{k+1,k} = B_k L_kk^{-T}``.
+
+    Returns the inverted diagonal factors ``Linv [nb, b, b]`` (``L_kk^{-1}``), the coupling
+    blocks ``W [nb-1, b, b]`` (``W_k = L_kk^{-1} B_k^T``) and a positive-definiteness flag. Storing
+    inverses makes the solves plain matrix-vector products (fast on CPU and GPU); the pivot test
+    runs inside the scan (a reduction over the stacked factors afterwards is slow on XLA:CPU).
+    """
+    eye = jnp.eye(d.shape[-1], dtype=d.dtype)
+
+    def chol_inv(s, d_k):
+        lkk = jnp.linalg.cholesky(s)
+        piv = jnp.diagonal(lkk) ** 2
+        ok = jnp.all(piv > pivot_tol * jnp.diagonal(d_k))  # False on NaN
+        return jsl.solve_triangular(lkk, eye, lower=True), ok
 
     def step(s, xs):
-        d_next, b_k = xs
-        lkk = jnp.linalg.cholesky(s)
-        w = jsl.solve_triangular(lkk, b_k.T, lower=True)  # L_kk^{-1} B_k^T
-        return d_next - w.T @ w, lkk
+        d_k, d_next, b_k = xs
+        linv, ok = chol_inv(s, d_k)
+        w = linv @ b_k.T
+        return d_next - w.T @ w, (linv, w, ok)
 
-    s_last, lkks = jax.lax.scan(step, d[0], (d[1:], b))
-    lkks = jnp.concatenate([lkks, jnp.linalg.cholesky(s_last)[None]], axis=0)
-    piv = jnp.diagonal(lkks, axis1=1, axis2=2) ** 2
-    ok = jnp.all(piv > pivot_tol * jnp.diagonal(d, axis1=1, axis2=2))  # False on NaN
-    return lkks, ok
+    s_last, (linvs, ws, oks) = jax.lax.scan(step, d[0], (d[:-1], d[1:], b))
+    linv_last, ok_last = chol_inv(s_last, d[-1])
+    linvs = jnp.concatenate([linvs, linv_last[None]], axis=0)
+    return linvs, ws, jnp.all(oks) & ok_last
 
 
-def _block_solve(lkks, b, rhs_blocks):
+def _block_solve(linvs, ws, rhs_blocks):
     """Solve with the block factors: ``rhs_blocks [nb, b] -> x [nb, b]``."""
 
-    # Forward: z_k = L_kk^{-1} (r_k - L_{k,k-1} z_{k-1}), L_{k,k-1} = B_{k-1} L_{k-1,k-1}^{-T}.
-    def fwd_step(carry, xs):
-        z_prev, l_prev = carry
-        lkk, b_prev, r = xs
-        y = jsl.solve_triangular(l_prev, z_prev, lower=True, trans=1)
-        z = jsl.solve_triangular(lkk, r - b_prev @ y, lower=True)
-        return (z, lkk), z
+    # Forward: z_k = Linv_k (r_k - W_{k-1}^T z_{k-1}).
+    def fwd_step(z_prev, xs):
+        linv, w_prev, r = xs
+        z = linv @ (r - w_prev.T @ z_prev)
+        return z, z
 
-    z0 = jsl.solve_triangular(lkks[0], rhs_blocks[0], lower=True)
-    _, zs = jax.lax.scan(fwd_step, (z0, lkks[0]), (lkks[1:], b, rhs_blocks[1:]))
+    z0 = linvs[0] @ rhs_blocks[0]
+    _, zs = jax.lax.scan(fwd_step, z0, (linvs[1:], ws, rhs_blocks[1:]))
     zs = jnp.concatenate([z0[None], zs], axis=0)
 
-    # Backward: x_k = L_kk^{-T} (z_k - L_kk^{-1} B_k^T x_{k+1}).
+    # Backward: x_k = Linv_k^T (z_k - W_k x_{k+1}).
     def bwd_step(x_next, xs):
-        lkk, b_k, z = xs
-        t = jsl.solve_triangular(lkk, b_k.T @ x_next, lower=True)
-        x = jsl.solve_triangular(lkk, z - t, lower=True, trans=1)
+        linv, w, z = xs
+        x = linv.T @ (z - w @ x_next)
         return x, x
 
-    x_last = jsl.solve_triangular(lkks[-1], zs[-1], lower=True, trans=1)
-    _, xs = jax.lax.scan(bwd_step, x_last, (lkks[:-1], b, zs[:-1]), reverse=True)
+    x_last = linvs[-1].T @ zs[-1]
+    _, xs = jax.lax.scan(bwd_step, x_last, (linvs[:-1], ws, zs[:-1]), reverse=True)
     return jnp.concatenate([xs, x_last[None]], axis=0)
 
 
@@ -235,17 +244,17 @@ def _apply(mesh, ke, springs, free, x):
     return free * matvec(mesh, ke, free * x, springs) + (1.0 - free) * x
 
 
-def _inverse(layout, lkks, b, v):
+def _inverse(layout, linvs, ws, v):
     """``A^{-1} v`` from the block factors, in mesh DOF order."""
     nb, bsz = layout.n_blocks, layout.block_size
-    x = _block_solve(lkks, b, v[jnp.asarray(layout.perm)].reshape(nb, bsz))
+    x = _block_solve(linvs, ws, v[jnp.asarray(layout.perm)].reshape(nb, bsz))
     return x.reshape(-1)[jnp.asarray(layout.pos)]
 
 
-def _refined_solve(mesh, layout, lkks, b, refine, ke, springs, free, v):
-    x = _inverse(layout, lkks, b, v)
+def _refined_solve(mesh, layout, linvs, ws, refine, ke, springs, free, v):
+    x = _inverse(layout, linvs, ws, v)
     for _ in range(refine):
-        x = x + _inverse(layout, lkks, b, v - _apply(mesh, ke, springs, free, x))
+        x = x + _inverse(layout, linvs, ws, v - _apply(mesh, ke, springs, free, x))
     return x
 
 
@@ -253,10 +262,10 @@ def _forward(mesh, refine, rtol, pivot_tol, ke, free, rhs, springs):
     layout = block_layout(mesh)
     perm = jnp.asarray(layout.perm)
     d, b = _assemble_blocks(layout, ke, springs[perm], free[perm])
-    lkks, ok = _factor(d, b, pivot_tol)
+    linvs, ws, ok = _factor(d, b, pivot_tol)
     fixed = 1.0 - free
     bvec = free * (rhs - matvec(mesh, ke, fixed * rhs, springs)) + fixed * rhs
-    u = _refined_solve(mesh, layout, lkks, b, refine, ke, springs, free, bvec)
+    u = _refined_solve(mesh, layout, linvs, ws, refine, ke, springs, free, bvec)
     ok = ok & jnp.all(jnp.isfinite(u))
     res = jnp.linalg.norm(bvec - _apply(mesh, ke, springs, free, u))
     rel = res / jnp.maximum(jnp.linalg.norm(bvec), jnp.finfo(u.dtype).tiny)
@@ -266,7 +275,7 @@ def _forward(mesh, refine, rtol, pivot_tol, ke, free, rhs, springs):
         SolveStatus.NOT_POSITIVE_DEFINITE,
     ).astype(jnp.int32)
     u = jnp.where(ok, u, 0.0)
-    return (u, status), (lkks, b)
+    return (u, status), (linvs, ws)
 
 
 @functools.partial(jax.custom_vjp, nondiff_argnums=(0, 1, 2, 3))
@@ -275,14 +284,14 @@ def _solve(mesh, refine, rtol, pivot_tol, ke, free, rhs, springs):
 
 
 def _solve_fwd(mesh, refine, rtol, pivot_tol, ke, free, rhs, springs):
-    (u, status), (lkks, b) = _forward(mesh, refine, rtol, pivot_tol, ke, free, rhs, springs)
-    return (u, status), (ke, free, springs, u, status, lkks, b)
+    (u, status), (linvs, ws) = _forward(mesh, refine, rtol, pivot_tol, ke, free, rhs, springs)
+    return (u, status), (ke, free, springs, u, status, linvs, ws)
 
 
 def _solve_bwd(mesh, refine, rtol, pivot_tol, saved, cotangents):
-    ke, free, springs, u, status, lkks, b = saved
+    ke, free, springs, u, status, linvs, ws = saved
     g = cotangents[0]
-    lam = _refined_solve(mesh, block_layout(mesh), lkks, b, refine, ke, springs, free, g)
+    lam = _refined_solve(mesh, block_layout(mesh), linvs, ws, refine, ke, springs, free, g)
     lam = jnp.where(status == SolveStatus.NOT_POSITIVE_DEFINITE, 0.0, lam)
     lf = free * lam
     edofs = jnp.asarray(mesh.element_dofs)
