@@ -26,6 +26,7 @@ __all__ = [
     "solve",
     "evaluate",
     "objective",
+    "compliance_and_sensitivity",
     "volume_fraction",
 ]
 
@@ -81,7 +82,9 @@ def physical_density(problem, rho):
             f"{problem.name}: rho must be [..., {problem.mesh.nely}, {problem.mesh.nelx}], "
             f"got {rho.shape}"
         )
-    rho = jnp.clip(rho, 0.0, 1.0)
+    # Not jnp.clip: its gradient is 1/2 at rho == 0 or 1 exactly (ties of min/max), where
+    # optimised designs sit; here the derivative stays 1 on [0, 1].
+    rho = jnp.where(rho < 0.0, 0.0, jnp.where(rho > 1.0, 1.0, rho))
     rho = jnp.where(jnp.asarray(problem.passive_solid), 1.0, rho)
     return jnp.where(jnp.asarray(problem.passive_void), 0.0, rho)
 
@@ -157,6 +160,24 @@ def objective(problem, rho):
         c, dc = jax.value_and_grad(lambda r: objective(p, r))(jnp.full(p.mesh.shape, 0.5))
     """
     return evaluate(problem, rho)[0]
+
+
+def compliance_and_sensitivity(problem, rho):
+    """Compliance ``f . u`` and its self-adjoint sensitivity ``-dE/drho u_e^T K0 u_e`` (88-line
+    code), without a second solve. Equals ``jax.value_and_grad(objective)`` for compliance
+    problems without prescribed displacements; ``[nely, nelx]`` gradient (zero on passives).
+    """
+    if problem.kind != "compliance":
+        raise ValueError(f"compliance_and_sensitivity: {problem.name} is a {problem.kind} problem")
+    mesh, mat = problem.mesh, problem.material
+    c, status, u = evaluate(problem, rho)
+    ke0 = jnp.asarray(q4_stiffness(mesh.hx, mesh.hy, mat.nu, mat.thickness))
+    ue = u[jnp.asarray(mesh.element_dofs)]
+    ce = jnp.einsum("ei,ij,ej->e", ue, ke0, ue).reshape(mesh.shape)
+    dens = physical_density(problem, rho)
+    dc = -mat.penal * (mat.e0 - mat.e_min) * dens ** (mat.penal - 1) * ce
+    dc = jnp.where(jnp.asarray(problem.design_mask), dc, 0.0)
+    return c, jnp.where(status == SolveStatus.NOT_POSITIVE_DEFINITE, 0.0, dc)
 
 
 def volume_fraction(problem, rho):
