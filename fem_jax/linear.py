@@ -12,6 +12,9 @@ Conventions:
 
 from __future__ import annotations
 
+import functools
+
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -26,6 +29,7 @@ __all__ = [
     "solve",
     "evaluate",
     "objective",
+    "objective_batch",
     "compliance_and_sensitivity",
     "volume_fraction",
 ]
@@ -178,6 +182,19 @@ def compliance_and_sensitivity(problem, rho):
     dc = -mat.penal * (mat.e0 - mat.e_min) * dens ** (mat.penal - 1) * ce
     dc = jnp.where(jnp.asarray(problem.design_mask), dc, 0.0)
     return c, jnp.where(status == SolveStatus.NOT_POSITIVE_DEFINITE, 0.0, dc)
+
+
+def objective_batch(problem, rhos, batch_size: int | None = None):
+    """Objectives of designs ``rhos [B, nely, nelx]`` -> ``[B]``: ``vmap`` over chunks of
+    ``batch_size`` designs, ``lax.map`` over the chunks (``None``: one ``vmap`` over all).
+
+    On a GPU use large chunks; on a CPU ``batch_size=1`` (one design at a time) is fastest and
+    needs the least memory (a 200x100 design's factors take 130 MB).
+    """
+    one = functools.partial(objective, problem)
+    if batch_size is None or batch_size >= rhos.shape[0]:
+        return jax.vmap(one)(rhos)
+    return jax.lax.map(one, rhos, batch_size=int(batch_size))
 
 
 def volume_fraction(problem, rho):
