@@ -4,6 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from scipy.stats import ks_2samp
 
 import pdns_jax  # noqa: F401  (enables float64)
 from pdns_jax.genotype import DesignSpace, Population, random_population, validate_population
@@ -206,8 +207,12 @@ def test_sbx_spread_matches_pymoo():
     )
     keys = jax.random.split(jax.random.key(1), 20000)
     c1, _ = jax.vmap(lambda k: sbx(k, jnp.asarray(a), jnp.asarray(b), xl, xu, prob_var=1.0))(keys)
-    qs = [0.02, 0.1, 0.25, 0.4, 0.6, 0.75, 0.9, 0.98]  # bimodal: no median
-    np.testing.assert_allclose(np.quantile(c1[:, 0], qs), np.quantile(ref[0, :, 0], qs), atol=0.01)
+    assert ks_2samp(np.asarray(c1[:, 0]), ref[0, :, 0]).pvalue > 1e-3
+    # the check has power: a different distribution index is rejected
+    c1w, _ = jax.vmap(
+        lambda k: sbx(k, jnp.asarray(a), jnp.asarray(b), xl, xu, eta=5.0, prob_var=1.0)
+    )(keys)
+    assert ks_2samp(np.asarray(c1w[:, 0]), ref[0, :, 0]).pvalue < 1e-6
 
 
 def test_pm_spread_matches_pymoo():
@@ -220,8 +225,11 @@ def test_pm_spread_matches_pymoo():
     )
     keys = jax.random.split(jax.random.key(2), 20000)
     y = jax.vmap(lambda k: polynomial_mutation(k, jnp.asarray(x[0]), 0.0, 1.0, prob_var=1.0))(keys)
-    qs = [0.02, 0.25, 0.5, 0.75, 0.98]
-    np.testing.assert_allclose(np.quantile(y[:, 0], qs), np.quantile(ref[:, 0], qs), atol=0.005)
+    assert ks_2samp(np.asarray(y[:, 0]), ref[:, 0]).pvalue > 1e-3
+    yw = jax.vmap(
+        lambda k: polynomial_mutation(k, jnp.asarray(x[0]), 0.0, 1.0, eta=10.0, prob_var=1.0)
+    )(keys)
+    assert ks_2samp(np.asarray(yw[:, 0]), ref[:, 0]).pvalue < 1e-6
 
 
 def test_real_variation_shapes_and_errors():
