@@ -176,7 +176,14 @@ def dominance_matrix(objectives: jax.Array, constraints: jax.Array | None = None
     return _dominated_by(f, v, ok, f, v, ok)
 
 
-def prune_most_crowded(descriptors: jax.Array, mask: jax.Array, n_keep: int, *, k: int):
+def prune_most_crowded(
+    descriptors: jax.Array,
+    mask: jax.Array,
+    n_keep: int,
+    *,
+    k: int,
+    protect: jax.Array | None = None,
+):
     """Remove the most crowded member of ``mask`` one at a time until ``n_keep`` remain.
 
     Crowding of a member is its mean descriptor distance to its ``k`` nearest remaining members
@@ -190,12 +197,15 @@ def prune_most_crowded(descriptors: jax.Array, mask: jax.Array, n_keep: int, *, 
       mask: ``[M]`` bool, the candidates.
       n_keep: how many candidates survive (static).
       k: neighbours in the crowding measure (static).
+      protect: optional ``[M]`` bool, candidates removed only once no other candidate is left
+        (the per-objective extremes in :func:`truncate`).
 
     Returns:
       ``[M]`` bool, the surviving candidates (all of ``mask`` when it has at most ``n_keep``).
     """
     m = descriptors.shape[0]
     n_update = min(m, 8 * k)
+    protect = jnp.zeros(m, bool) if protect is None else protect
 
     def stats(dist):
         total, count, kth = _k_smallest(dist, k)
@@ -203,7 +213,10 @@ def prune_most_crowded(descriptors: jax.Array, mask: jax.Array, n_keep: int, *, 
 
     def body(carry):
         alive, dist, crowd, kth = carry
-        victim = jnp.argmin(jnp.where(alive, crowd, jnp.inf))
+        cand = alive & ~protect
+        cand = jnp.where(cand.any(), cand, alive)
+        victim = jnp.argmin(jnp.where(cand, crowd, jnp.inf))
+        victim = jnp.where(cand[victim], victim, jnp.argmax(cand))  # all-inf guard
         alive = alive.at[victim].set(False)
         affected = alive & (dist[:, victim] <= kth)
         dist = dist.at[:, victim].set(jnp.inf)
@@ -225,7 +238,7 @@ def prune_most_crowded(descriptors: jax.Array, mask: jax.Array, n_keep: int, *, 
     return lax.cond(mask.sum() > n_keep, prune, lambda a: a, mask)
 
 
-@functools.partial(jax.jit, static_argnames=("n_keep", "k", "k_tiebreak"))
+@functools.partial(jax.jit, static_argnames=("n_keep", "k", "k_tiebreak", "keep_extremes"))
 def truncate(
     objectives: jax.Array,
     descriptors: jax.Array,
@@ -234,11 +247,14 @@ def truncate(
     *,
     k: int = 3,
     k_tiebreak: int | None = None,
+    keep_extremes: bool = True,
 ):
     """Indices of the ``n_keep`` survivors of an augmented population (paper "Culling").
 
     Order of survival: (1) valid feasible non-dominated rows (``+inf`` fitness), thinned by
-    :func:`prune_most_crowded` when there are more than ``n_keep``; (2) valid feasible dominated
+    :func:`prune_most_crowded` when there are more than ``n_keep`` (with ``keep_extremes`` the
+    front member with the lowest value of each objective is pruned last, so the ends of the front
+    stay, as NSGA-II's infinite crowding distance keeps them); (2) valid feasible dominated
     rows by decreasing competition fitness; (3) valid infeasible rows by increasing violation;
     (4) rows with a non-finite objective, descriptor or constraint. A non-dominated feasible row
     is therefore never dropped while the front fits in ``n_keep``.
@@ -257,7 +273,13 @@ def truncate(
     f, d, v, ok = _prepare(objectives, descriptors, constraints)
     fitness = _fitness(f, d, v, ok, k)
     front = ok & (v == 0) & jnp.isinf(fitness)
-    kept_front = prune_most_crowded(d, front, n_keep, k=k if k_tiebreak is None else k_tiebreak)
+    protect = None
+    if keep_extremes:
+        ends = jnp.argmin(jnp.where(front[:, None], f, jnp.inf), axis=0)  # [m], lowest index
+        protect = jnp.zeros(f.shape[0], bool).at[ends].set(True) & front
+    kept_front = prune_most_crowded(
+        d, front, n_keep, k=k if k_tiebreak is None else k_tiebreak, protect=protect
+    )
     tier = jnp.select(
         [kept_front, front, ok & (v == 0), ok],
         [0, 4, 1, 2],

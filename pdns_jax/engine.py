@@ -99,6 +99,7 @@ class PDNS:
       k: neighbours in the competition fitness (paper eq. 3).
       kappa: tournament size.
       k_tiebreak: neighbours in the crowding tie-break on an over-full front (default ``k``).
+      keep_extremes: prune the per-objective best front members last (see ``truncate``).
     """
 
     pop_size: int
@@ -107,6 +108,7 @@ class PDNS:
     k: int = 3
     kappa: int = 2
     k_tiebreak: int | None = None
+    keep_extremes: bool = True
 
     def __post_init__(self):
         for name in ("pop_size", "k", "kappa"):
@@ -134,7 +136,15 @@ class PDNS:
         """:meth:`init` from genotypes that are already evaluated (the first truncation only)."""
         n = _size(genotypes)
         f, d, g = _unpack((objectives, descriptors, constraints), n)
-        kept, fitness = truncate(f, d, g, self.pop_size, k=self.k, k_tiebreak=self.k_tiebreak)
+        kept, fitness = truncate(
+            f,
+            d,
+            g,
+            self.pop_size,
+            k=self.k,
+            k_tiebreak=self.k_tiebreak,
+            keep_extremes=self.keep_extremes,
+        )
         return EngineState(
             genotypes=jax.tree_util.tree_map(lambda t: t[kept], genotypes),
             objectives=f[kept],
@@ -167,7 +177,15 @@ class PDNS:
         cat = lambda a, b: jnp.concatenate([a, b.astype(a.dtype)])  # noqa: E731
         geno = jax.tree_util.tree_map(cat, state.genotypes, offspring)
         f, d, g = cat(state.objectives, f), cat(state.descriptors, d), cat(state.constraints, g)
-        kept, fitness = truncate(f, d, g, self.pop_size, k=self.k, k_tiebreak=self.k_tiebreak)
+        kept, fitness = truncate(
+            f,
+            d,
+            g,
+            self.pop_size,
+            k=self.k,
+            k_tiebreak=self.k_tiebreak,
+            keep_extremes=self.keep_extremes,
+        )
         return state._replace(
             genotypes=jax.tree_util.tree_map(lambda t: t[kept], geno),
             objectives=f[kept],

@@ -1,0 +1,187 @@
+"""Engine: runs on ZDT1, graph genotypes, constraints, NaNs; determinism, jit, no recompilation."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import pdns_jax  # noqa: F401  (enables float64)
+from pdns_jax.benchmark_problems import dtlz2, zdt1
+from pdns_jax.competition import dominance_matrix
+from pdns_jax.engine import PDNS, EngineState
+from pdns_jax.genotype import DesignSpace, random_population, validate_population
+from pdns_jax.metrics import hypervolume, nondominated_mask
+from pdns_jax.operators import GraphVariation, graph_variation, real_variation
+
+N_VAR = 30
+REF = np.full(2, 1.1)
+
+
+def zdt1_eval(x):
+    f = zdt1(x)
+    return f, f, None
+
+
+def make_engine(pop_size=40, n_var=N_VAR, **kw):
+    return PDNS(pop_size=pop_size, variation=real_variation(np.zeros(n_var), np.ones(n_var)), **kw)
+
+
+def start(engine, seed=0, evaluate=zdt1_eval, n_var=N_VAR):
+    key = jax.random.key(seed)
+    x0 = jax.random.uniform(jax.random.fold_in(key, 1), (engine.pop_size, n_var))
+    return engine.init(key, x0, evaluate)
+
+
+def test_zdt1_beats_random_search():
+    engine = make_engine(kappa=8)
+    state, log = engine.run(start(engine), zdt1_eval, 100)
+    evals = int(state.n_evals)
+    assert evals == 40 * 101
+    hv = hypervolume(state.objectives, REF)
+    x = jax.random.uniform(jax.random.key(7), (evals, N_VAR))
+    hv_random = hypervolume(zdt1(x), REF)
+    assert hv > 0.55 and hv > hv_random + 0.3, (hv, hv_random)  # measured: 0.66 and 0.0
+    np.testing.assert_array_equal(log["generation"], np.arange(1, 101))
+    assert int(log["n_front"][-1]) == int(nondominated_mask(state.objectives).sum())
+
+
+def test_elitism_and_monotone_hypervolume():
+    engine = make_engine(pop_size=60)
+    state = start(engine, seed=3)
+    step = jax.jit(lambda s: engine.step(s, zdt1_eval))
+    hv_prev = hypervolume(state.objectives, REF)
+    for _ in range(25):
+        front_prev = np.asarray(state.objectives)[np.asarray(nondominated_mask(state.objectives))]
+        fits = int(nondominated_mask(state.objectives).sum()) < engine.pop_size
+        state, m = step(state)
+        hv = hypervolume(state.objectives, REF)
+        if fits:  # the whole front survives: every old front point is kept or dominated
+            assert hv >= hv_prev - 1e-12
+            new = np.asarray(state.objectives)
+            for p in front_prev:
+                kept = np.all(new == p, axis=1).any()
+                dominated = np.any(np.all(new <= p, 1) & np.any(new < p, 1))
+                assert kept or dominated
+        hv_prev = hv
+
+
+def test_same_key_same_run_and_eager_equals_jit():
+    engine = make_engine(pop_size=20)
+    s0 = start(engine, seed=5)
+    a, _ = engine.run(s0, zdt1_eval, 4)
+    b, _ = engine.run(s0, zdt1_eval, 4)
+    jax.tree_util.tree_map(np.testing.assert_array_equal, a, b)
+    eager = s0
+    for _ in range(3):
+        eager, _ = engine.step(eager, zdt1_eval)
+    jitted, _ = engine.run(s0, zdt1_eval, 3, scan=False)
+    jax.tree_util.tree_map(lambda u, v: np.testing.assert_allclose(u, v, rtol=1e-12), eager, jitted)
+    c, _ = engine.run(start(engine, seed=6), zdt1_eval, 4)
+    assert not np.array_equal(a.genotypes, c.genotypes)
+
+
+def test_no_recompilation_between_generations():
+    traces = []
+
+    def counting_eval(x):
+        traces.append(1)  # runs once per trace, not per call
+        return zdt1_eval(x)
+
+    engine = make_engine(pop_size=16)
+    state = start(engine, seed=1, evaluate=counting_eval)
+    traces.clear()
+    state, _ = engine.run(state, counting_eval, 5, scan=False)
+    assert len(traces) == 1
+    traces.clear()
+    seen = []
+    state, log = engine.run(
+        state, counting_eval, 6, log_every=2, callback=lambda s, m: seen.append(int(s.generation))
+    )
+    assert len(traces) == 1 and seen == [7, 9, 11]
+    assert log["generation"].shape == (6,)
+
+
+def test_state_is_plain_array_pytree():
+    engine = make_engine(pop_size=8)
+    state = start(engine)
+    assert isinstance(state, EngineState)
+    for leaf in jax.tree_util.tree_leaves(state):
+        assert isinstance(leaf, jax.Array) and not jax.dtypes.issubdtype(
+            leaf.dtype, jax.dtypes.prng_key
+        )
+    assert state.key.dtype == jnp.uint32 and state.generation.dtype == jnp.int32
+
+
+def test_nan_and_constraints():
+    def eval_with_faults(x):
+        f = zdt1(x)
+        f = jnp.where((x[:, 1] > 0.8)[:, None], jnp.nan, f)  # a failing simulation
+        g = 0.3 - x[:, 0]  # feasible when x0 >= 0.3
+        return f, f, g
+
+    engine = make_engine(pop_size=30)
+    state, _ = engine.run(start(engine, evaluate=eval_with_faults), eval_with_faults, 15)
+    assert np.isfinite(state.objectives).all()
+    assert (state.constraints <= 0).all() and (state.genotypes[:, 0] >= 0.3).all()
+
+
+def test_dtlz2_front_larger_than_population_keeps_spread():
+    def ev(x):
+        f = dtlz2(x, 3)
+        return f, f, None
+
+    engine = make_engine(pop_size=30, n_var=7)
+    state, log = engine.run(start(engine, n_var=7, evaluate=ev), ev, 30)
+    assert int(log["n_front"][-1]) == 30
+    dom = np.asarray(dominance_matrix(state.objectives))
+    assert not dom.any()  # the whole population is mutually non-dominated
+    # close to the unit sphere, and spread: every objective reaches both ends
+    r = np.linalg.norm(np.asarray(state.objectives), axis=1)
+    assert np.median(r) < 1.3
+    assert (np.asarray(state.objectives).max(0) > 0.6).all()
+
+
+def test_single_objective_dns():
+    def sphere(x):
+        f = jnp.square(x - 0.3).sum(-1, keepdims=True)
+        return f, x[:, :2], None
+
+    engine = make_engine(pop_size=30, n_var=5)
+    s0 = start(engine, n_var=5, evaluate=sphere)
+    state, _ = engine.run(s0, sphere, 40)
+    assert float(state.objectives.min()) < 0.1 * float(s0.objectives.min())
+    # quality diversity: the population stays spread in descriptor space, not collapsed
+    assert float(np.asarray(state.descriptors).std(0).min()) > 0.02
+
+
+def test_graph_genotype_run():
+    space = DesignSpace.with_fixed_points(12, (0.0, 40.0, 0.0, 20.0), [(0.0, 0.0), (0.0, 20.0)])
+    target = jnp.asarray([0.8, 0.5])
+
+    def ev(pop):
+        w = pop.alive.astype(float)
+        n = w.sum(1)
+        centroid = (pop.nodes[:, :, :2] * w[..., None]).sum(1) / n[:, None]
+        reach = jnp.where(pop.alive, jnp.linalg.norm(pop.nodes[:, :, :2] - target, axis=-1), 9.0)
+        f = jnp.stack([reach.min(1), n / space.n_max], 1)  # reach the target with few nodes
+        return f, jnp.concatenate([centroid, n[:, None] / space.n_max], 1), None
+
+    engine = PDNS(pop_size=24, variation=graph_variation(space, GraphVariation(p_add=0.3)))
+    pop0 = random_population(jax.random.key(0), space, 24, 3)
+    s0 = engine.init(jax.random.key(1), pop0, ev)
+    state, _ = engine.run(s0, ev, 20)
+    validate_population(state.genotypes, space)  # fixed nodes intact, genes in [0, 1]
+    assert float(state.objectives[:, 0].min()) < float(s0.objectives[:, 0].min())
+
+
+def test_bad_input():
+    engine = make_engine(pop_size=8)
+    with pytest.raises(ValueError, match="pop_size"):
+        PDNS(pop_size=0, variation=engine.variation)
+    with pytest.raises(ValueError, match="at least pop_size"):
+        engine.init(jax.random.key(0), jnp.zeros((4, N_VAR)), zdt1_eval)
+    with pytest.raises(ValueError, match="objectives"):
+        engine.init(jax.random.key(0), jnp.zeros((8, N_VAR)), lambda x: (x[:, 0], x, None))
+    state = start(engine)
+    with pytest.raises(ValueError, match="widths"):
+        engine.tell(state, jnp.zeros((8, N_VAR)), jnp.zeros((8, 3)), jnp.zeros((8, 2)))
