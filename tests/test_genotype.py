@@ -52,14 +52,8 @@ def test_validation_names_the_problem(space, mutate, message):
 
 @pytest.mark.parametrize(
     "kwargs",
-    [
-        dict(n_max=1),
-        dict(n_max=8, d_max=0.0),
-        dict(n_max=8, d_max=1.2),
-        dict(n_max=8, th_max=0),
-        dict(n_max=8, bounds=(0, 0, 0, 1)),
-        dict(n_max=2, fixed_genes=((0, 0, 0, 0),) * 2),
-    ],
+    [dict(n_max=1), dict(n_max=8, d_max=0.0), dict(n_max=8, d_max=1.2), dict(n_max=8, th_max=0),
+     dict(n_max=8, bounds=(0, 0, 0, 1)), dict(n_max=2, fixed_genes=((0, 0, 0, 0),) * 2)],
 )
 def test_bad_design_space(kwargs):
     with pytest.raises(ValueError):
