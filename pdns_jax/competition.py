@@ -46,26 +46,48 @@ def _prepare(objectives, descriptors, constraints):
     return f, d, violation, valid
 
 
+_UNROLL = 32  # up to this many objectives / descriptor dimensions, loop over columns
+
+
 def _dominated_by(f_c, v_c, ok_c, f, v, ok):
     """``out[a, j]``: row ``j`` constraint-dominates chunk row ``a``; ``[C, N]`` bool."""
-    le = jnp.all(f[None] <= f_c[:, None], -1)
-    lt = jnp.any(f[None] < f_c[:, None], -1)
+    if f.shape[1] <= _UNROLL:  # column by column: no [C, N, m] block, no small-axis reduction
+        le = lt = None
+        for c in range(f.shape[1]):
+            a, b = f[None, :, c], f_c[:, None, c]
+            le = (a <= b) if le is None else le & (a <= b)
+            lt = (a < b) if lt is None else lt | (a < b)
+    else:
+        le = jnp.all(f[None] <= f_c[:, None], -1)
+        lt = jnp.any(f[None] < f_c[:, None], -1)
     feasible = (v_c[:, None] == 0) & (v[None] == 0)
     both = ok_c[:, None] & ok[None]
     return (both & ((feasible & le & lt) | (v[None] < v_c[:, None]))) | (~ok_c[:, None] & ok[None])
 
 
-def _pairwise_distance(d_c, d):
-    """Euclidean distances ``[C, N]`` from explicit differences.
+def _sq_distance(d_c, d):
+    """Squared Euclidean distances ``[C, N]`` from explicit differences.
 
     Not the Gram form ``|a|^2 + |b|^2 - 2ab``: its cancellation gives duplicates a distance of
-    ``~1e-8`` instead of 0 and breaks exact ties. The ``[C, N, d]`` block fits the chunk budget.
+    ``~1e-8`` instead of 0 and breaks exact ties.
     """
-    return jnp.sqrt(jnp.square(d_c[:, None, :] - d[None, :, :]).sum(-1))
+    if d.shape[1] <= _UNROLL:
+        out = jnp.zeros((d_c.shape[0], d.shape[0]), d.dtype)
+        for c in range(d.shape[1]):
+            out = out + jnp.square(d_c[:, None, c] - d[None, :, c])
+        return out
+    return jnp.square(d_c[:, None, :] - d[None, :, :]).sum(-1)
+
+
+def _pairwise_distance(d_c, d):
+    """Euclidean distances ``[C, N]``."""
+    return jnp.sqrt(_sq_distance(d_c, d))
 
 
 def _map_chunks(fn, n, chunk, *arrays):
     """Apply ``fn(rows_of_each_array, row_ids)`` to row chunks, concatenate the outputs."""
+    if chunk >= n:
+        return fn(*arrays, jnp.arange(n))
     n_chunks = -(-n // chunk)
     pad = n_chunks * chunk - n
     ids = jnp.arange(n_chunks * chunk).reshape(n_chunks, chunk)
@@ -77,23 +99,26 @@ def _map_chunks(fn, n, chunk, *arrays):
     return jax.tree_util.tree_map(lambda o: o.reshape(n_chunks * chunk, *o.shape[2:])[:n], out)
 
 
-def _k_smallest(dist, k):
-    """Sum, count and largest of the ``k`` smallest finite entries of each row of ``dist``.
+def _k_smallest(sq, k):
+    """Over the ``k`` smallest finite entries of each row of the squared distances ``sq``: the
+    sum of their square roots, their count and the largest of them (squared).
 
     ``k`` passes of a row minimum; equal values are taken together with their multiplicity, so
-    ties and duplicates count exactly (no index sort: sorts are slow on CPU backends).
+    ties and duplicates count exactly (no index sort: sorts are slow on CPU backends). Square
+    roots are taken of the ``k`` selected values only.
     """
-    total = jnp.zeros(dist.shape[:-1], dist.dtype)
-    count = jnp.zeros(dist.shape[:-1], jnp.int32)
-    kth = jnp.full(dist.shape[:-1], -jnp.inf, dist.dtype)
-    for _ in range(k):
-        low = dist.min(-1)
-        hit = dist <= low[..., None]
+    total = jnp.zeros(sq.shape[:-1], sq.dtype)
+    count = jnp.zeros(sq.shape[:-1], jnp.int32)
+    kth = jnp.full(sq.shape[:-1], -jnp.inf, sq.dtype)
+    for i in range(k):
+        low = sq.min(-1)
+        hit = sq <= low[..., None]
         take = jnp.where(jnp.isfinite(low), jnp.minimum(hit.sum(-1), k - count), 0)
-        total = total + jnp.where(take > 0, take * low, 0)
+        total = total + jnp.where(take > 0, take * jnp.sqrt(jnp.maximum(low, 0)), 0)
         kth = jnp.where(take > 0, low, kth)
         count = count + take
-        dist = jnp.where(hit, jnp.inf, dist)
+        if i + 1 < k:
+            sq = jnp.where(hit, jnp.inf, sq)
     return total, count, kth
 
 
@@ -102,7 +127,7 @@ def _fitness(f, d, v, ok, k, chunk=None):
 
     def rows(f_c, d_c, v_c, ok_c, _ids):
         dom = _dominated_by(f_c, v_c, ok_c, f, v, ok)
-        total, count, _ = _k_smallest(jnp.where(dom, _pairwise_distance(d_c, d), jnp.inf), k)
+        total, count, _ = _k_smallest(jnp.where(dom, _sq_distance(d_c, d), jnp.inf), k)
         return jnp.where(count > 0, total / jnp.maximum(count, 1), jnp.inf)
 
     chunk = _chunk_rows(n, max(f.shape[1], d.shape[1])) if chunk is None else chunk
@@ -207,32 +232,34 @@ def prune_most_crowded(
     n_update = min(m, 8 * k)
     protect = jnp.zeros(m, bool) if protect is None else protect
 
-    def stats(dist):
-        total, count, kth = _k_smallest(dist, k)
+    def stats(sq, alive):
+        total, count, kth = _k_smallest(jnp.where(alive[None], sq, jnp.inf), k)
         return jnp.where(count > 0, total / jnp.maximum(count, 1), jnp.inf), kth
 
-    def body(carry):
-        alive, dist, crowd, kth = carry
-        cand = alive & ~protect
-        cand = jnp.where(cand.any(), cand, alive)
-        victim = jnp.argmin(jnp.where(cand, crowd, jnp.inf))
-        victim = jnp.where(cand[victim], victim, jnp.argmax(cand))  # all-inf guard
-        alive = alive.at[victim].set(False)
-        affected = alive & (dist[:, victim] <= kth)
-        dist = dist.at[:, victim].set(jnp.inf)
-
-        def some():
-            rows = jnp.nonzero(affected, size=n_update, fill_value=victim)[0]
-            c, t = stats(dist[rows])
-            return crowd.at[rows].set(c), kth.at[rows].set(t)
-
-        crowd, kth = lax.cond(affected.sum() <= n_update, some, lambda: stats(dist))
-        return alive, dist, crowd, kth
-
     def prune(alive):
+        # squared distances stay constant; the alive mask hides the removed columns (updating
+        # the matrix in the loop would copy it every iteration)
         pair = alive[:, None] & alive[None] & ~jnp.eye(m, dtype=bool)
-        dist = jnp.where(pair, _pairwise_distance(descriptors, descriptors), jnp.inf)
-        carry = (alive, dist, *stats(dist))
+        sq = jnp.where(pair, _sq_distance(descriptors, descriptors), jnp.inf)
+
+        def body(carry):
+            alive, crowd, kth = carry
+            cand = alive & ~protect
+            cand = jnp.where(cand.any(), cand, alive)
+            victim = jnp.argmin(jnp.where(cand, crowd, jnp.inf))
+            victim = jnp.where(cand[victim], victim, jnp.argmax(cand))  # all-inf guard
+            alive = alive.at[victim].set(False)
+            affected = alive & (sq[victim] <= kth)  # sq is symmetric: row = column
+
+            def some():
+                rows = jnp.nonzero(affected, size=n_update, fill_value=victim)[0]
+                c, t = stats(sq[rows], alive)
+                return crowd.at[rows].set(c), kth.at[rows].set(t)
+
+            crowd, kth = lax.cond(affected.sum() <= n_update, some, lambda: stats(sq, alive))
+            return alive, crowd, kth
+
+        carry = (alive, *stats(sq, alive))
         return lax.while_loop(lambda c: c[0].sum() > n_keep, body, carry)[0]
 
     return lax.cond(mask.sum() > n_keep, prune, lambda a: a, mask)
