@@ -43,9 +43,9 @@ class TaskConfig:
 @dataclasses.dataclass
 class GenotypeConfig:
     n_max: int = _field(32, lo=4, doc="node slots per design")
-    d_max: float = _field(0.3, lo=0.0, hi=1.0, lo_open=True, doc="edge-rule threshold")
+    d_max: float = _field(0.4, lo=0.0, hi=1.0, lo_open=True, doc="edge-rule threshold")
     th_max: float = _field(3.0, lo=0.0, lo_open=True, doc="maximum beam thickness (elements)")
-    n_init: int = _field(12, lo=1, doc="alive free nodes of the initial designs")
+    n_init: int = _field(20, lo=1, doc="alive free nodes of the initial designs")
 
 
 @dataclasses.dataclass

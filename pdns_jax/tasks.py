@@ -1,0 +1,129 @@
+"""Structural tasks: a linear-FEM benchmark seen as a graph design problem.
+
+A :class:`StructuralTask` binds a problem of ``fem_jax.problems`` (mesh, supports, loads,
+springs, volume fraction) to a graph design space whose boundary-condition nodes sit where the
+problem loads and supports the structure, and gives the batched evaluation the engine calls:
+genotypes → graph → element densities → linear FEM → objectives, descriptors, constraint.
+
+Constraint (feasible when <= 0): the volume fraction minus the limit for designs whose graph
+links all boundary-condition nodes; 1 for designs that do not (their load is carried by void
+material only), so constraint-domination ranks them below every connected design.
+
+Lengths are in element units (the problems use unit square elements).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from fem_jax import linear, problems
+from fem_jax.problems import Problem
+from pdns_jax.descriptors import DEFAULT_DESCRIPTOR, DescriptorInput, check_names, descriptor
+from pdns_jax.genotype import DesignSpace, Population
+from pdns_jax.graph import decode_graph, reachable
+from pdns_jax.phenotype import Rasteriser, densities, edge_overflow
+
+_FACTORIES = {
+    "mbb": problems.mbb_beam,
+    "inverter": problems.force_inverter,
+    "gripper": problems.compliant_gripper,
+}
+
+
+def boundary_points(problem: Problem) -> list[tuple[float, float]]:
+    """Physical positions of the boundary-condition nodes of a structural problem.
+
+    The load (input) node, the output node of a mechanism, and one point of the support that
+    is not a symmetry line: the MBB roller, the inverter's clamped pair, the gripper's clamp.
+    """
+    mesh = problem.mesh
+    coords = mesh.coords
+    points = [tuple(coords[problem.input_dof // 2])]
+    if problem.output_dof >= 0:
+        points.append(tuple(coords[problem.output_dof // 2]))
+    fixed = problem.fixed.reshape(-1, 2)  # [n_nodes, (x, y)]
+    clamped = np.nonzero(fixed.all(axis=1))[0]
+    if clamped.size:
+        points.append(tuple(coords[clamped].mean(axis=0)))
+    else:  # rollers: a direction fixed at one or two nodes only (not a symmetry edge)
+        for axis in (0, 1):
+            nodes = np.nonzero(fixed[:, axis])[0]
+            if 0 < nodes.size <= 2:
+                points += [tuple(coords[n]) for n in nodes]
+    return [(float(x), float(y)) for x, y in points]
+
+
+class Evaluation(NamedTuple):
+    """Per-design results of one batch (leading axis: designs)."""
+
+    objectives: jax.Array  # [B, m] minimised
+    descriptors: jax.Array  # [B, d] in [0, 1]
+    constraints: jax.Array  # [B] feasible when <= 0 (see the module docstring)
+    status: jax.Array  # [B] int32 fem_jax.solvers.SolveStatus
+    overflow: jax.Array  # [B] int32 rasteriser truncation (0: exact densities)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class StructuralTask:
+    """A structural benchmark as a graph design task (static; close over it in ``jit``)."""
+
+    name: str
+    problem: Problem
+    space: DesignSpace
+    rasteriser: Rasteriser
+    features: tuple[str, ...] = DEFAULT_DESCRIPTOR
+    volume_objective: bool = False
+
+    @property
+    def n_objectives(self) -> int:
+        return 2 if self.volume_objective else 1
+
+    def design(self, nodes, alive):
+        """Graph and element densities ``[nely, nelx]`` of one design."""
+        graph = decode_graph(nodes, alive, self.space)
+        return graph, densities(graph, self.rasteriser)
+
+    def evaluate_one(self, nodes, alive) -> Evaluation:
+        graph, rho = self.design(nodes, alive)
+        value, status, _ = linear.evaluate(self.problem, rho)
+        volume = linear.volume_fraction(self.problem, rho)
+        objectives = jnp.stack([value, volume]) if self.volume_objective else value[None]
+        desc = descriptor(DescriptorInput(nodes, graph, rho), self.features)
+        seed = jnp.arange(self.space.n_max) == 0
+        linked = reachable(graph.adjacency, seed)[: self.space.n_fixed].all()
+        constraint = jnp.where(linked, volume - self.problem.volfrac, 1.0)
+        return Evaluation(objectives, desc, constraint, status,
+                          edge_overflow(graph, self.rasteriser))
+
+    def evaluate(self, population: Population) -> Evaluation:
+        """Batched evaluation of ``population`` (``nodes [B, n_max, 4]``); jittable."""
+        return jax.vmap(self.evaluate_one)(population.nodes, population.alive)
+
+
+def make_task(config) -> StructuralTask:
+    """The task of a validated :class:`pdns_jax.config.Config`."""
+    from pdns_jax.config import ConfigError
+
+    t, g = config.task, config.genotype
+    if t.name not in _FACTORIES:
+        raise ConfigError(f"task.name: unknown task {t.name!r} (known: {list(_FACTORIES)})")
+    try:
+        problem = _FACTORIES[t.name](t.nelx, t.nely, volfrac=t.volfrac)
+    except ValueError as err:
+        raise ConfigError(f"task: {err}") from None
+    mesh = problem.mesh
+    bounds = (mesh.x0, mesh.x0 + mesh.width, mesh.y0, mesh.y0 + mesh.height)
+    points = boundary_points(problem)
+    if g.n_init > g.n_max - len(points):
+        raise ConfigError(
+            f"genotype.n_init: must be <= n_max - {len(points)} boundary nodes = "
+            f"{g.n_max - len(points)}, got {g.n_init}"
+        )
+    space = DesignSpace.with_fixed_points(g.n_max, bounds, points, d_max=g.d_max, th_max=g.th_max)
+    features = check_names(config.descriptor.features or DEFAULT_DESCRIPTOR)
+    return StructuralTask(t.name, problem, space, Rasteriser(mesh), features, t.volume_objective)
