@@ -15,7 +15,8 @@ test: $(VENV)/.installed
 	$(PY) -m pytest -x -q -p no:cacheprovider
 
 demo: $(VENV)/.installed
-	$(PY) -m pdns_jax.demo --out demo_out
+	rm -rf demo_out
+	$(PY) -m pdns_jax.run --config configs/demo.toml --out demo_out
 
 lint: $(VENV)/.installed
 	$(VENV)/bin/ruff check pdns_jax fem_jax tests benchmarks

@@ -9,11 +9,10 @@ are strings). The commented examples in ``configs/`` list every key.
 from __future__ import annotations
 
 import dataclasses
+import tomllib
 import typing
 from pathlib import Path
 from typing import Any
-
-import tomllib
 
 
 class ConfigError(ValueError):

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from pdns_jax import config as config_lib
-from pdns_jax.checkpoint import CheckpointError, Checkpointer
+from pdns_jax.checkpoint import Checkpointer, CheckpointError
 from pdns_jax.results import load
 from pdns_jax.run import main, run
 
@@ -75,7 +75,8 @@ def test_interrupt_saves_and_exits_cleanly(tmp_path):
         "sys.exit(main(sys.argv[2:]))\n"
     )
     args = ["--config", str(ROOT / "configs/demo.toml"), "--out", str(out)]
-    args += [f"--set={s}" for s in TINY + ["budget.generations=100000", "run.checkpoint_every=1000"]]
+    long_run = ["budget.generations=100000", "run.checkpoint_every=1000"]
+    args += [f"--set={s}" for s in TINY + long_run]
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     proc = subprocess.run([sys.executable, "-c", code, "25", *args], env=env,
                           capture_output=True, text=True, timeout=600)
