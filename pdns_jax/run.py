@@ -32,6 +32,7 @@ from pdns_jax.genotype import Population, random_population
 from pdns_jax.metrics import hypervolume
 from pdns_jax.operators import GraphVariation, graph_variation
 from pdns_jax.parallel import shard_batch
+from pdns_jax.refine import gradient_refiner
 from pdns_jax.results import ResultsWriter, load
 from pdns_jax.tasks import StructuralTask, make_task
 
@@ -50,9 +51,12 @@ def build_engine(config, task: StructuralTask) -> PDNS:
         "p_crossover", "p_position", "p_w_d", "p_w_th", "p_add", "p_remove", "p_split",
         "sigma_position", "sigma_w_d", "sigma_w_th")}
     graph_var = graph_variation(task.space, GraphVariation(**rates))
+    refine = gradient_refiner(task, a.gradient_steps, a.gradient_lr) if a.gradient_steps else None
 
     def variation(key, parents: Tracked) -> Tracked:
         children = graph_var(key, parents.population)
+        if refine is not None:
+            children = refine(children)
         zeros = jnp.zeros_like(parents.status)
         return Tracked(children, zeros, zeros)
 

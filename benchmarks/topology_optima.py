@@ -1,0 +1,126 @@
+"""Graph optima against SIMP optima on the three linear structural benchmarks.
+
+For each problem: a single-objective PDNS run (volume fraction as constraint) on the graph
+design space, and the SIMP + OC optimum of the same mesh and volume fraction; both evaluated on
+the same linear FEM (``fem_jax.linear``, SIMP penalisation p = 3 on the element densities).
+Prints objective, ratio and wall times, and writes one figure per problem with the best graph
+design's outline drawn over the SIMP density field in grey. With ``--gradient-steps S > 0`` a
+second PDNS variant refines every offspring with ``S`` Adam steps (``pdns_jax.refine``) and
+gets ``generations / (1 + S)`` generations, so both variants use the same number of FEM solves
+(one per evaluation, one per gradient step).
+
+    python benchmarks/topology_optima.py --generations 100 --pop 100 --out docs/img
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+from pathlib import Path
+
+import jax
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from fem_jax.topopt import simp  # noqa: E402
+from pdns_jax import config as config_lib  # noqa: E402
+from pdns_jax.geometry import topology  # noqa: E402
+from pdns_jax.graph import decode_graph  # noqa: E402
+from pdns_jax.run import build_engine, evaluator, generation_fn, initial_state  # noqa: E402
+from pdns_jax.tasks import make_task  # noqa: E402
+
+ROOT = Path(__file__).parent.parent
+
+
+def graph_optimum(name, generations, pop, seed, gradient_steps=0):
+    """Best feasible graph design of a PDNS run: (objective, nodes, alive, task, seconds)."""
+    config = config_lib.load(ROOT / "configs" / f"{name}.toml", [
+        f"algorithm.pop_size={pop}", f"algorithm.n_offspring={pop}", f"run.seed={seed}",
+        f"budget.generations={generations}", f"algorithm.gradient_steps={gradient_steps}"])
+    task = make_task(config)
+    engine = build_engine(config, task)
+    evaluate = evaluator(task)
+    t0 = time.perf_counter()
+    state = initial_state(config, task, engine, evaluate)
+    step = generation_fn(engine, evaluate)
+    for _ in range(generations):
+        state = step(state)
+    f = np.asarray(state.objectives[:, 0])
+    ok = np.asarray(state.constraints) <= 0
+    seconds = time.perf_counter() - t0
+    if not ok.any():
+        return np.inf, None, None, task, seconds
+    best = np.nonzero(ok)[0][np.argmin(f[ok])]
+    g = state.genotypes.population
+    return f[best], np.asarray(g.nodes[best]), np.asarray(g.alive[best]), task, seconds
+
+
+def figure(task, nodes, alive, simp_rho, title, path):
+    mesh = task.problem.mesh
+    fig, ax = plt.subplots(figsize=(6, 6 * mesh.height / mesh.width + 0.6))
+    ax.imshow(simp_rho, origin="lower", cmap="Greys", vmin=0, vmax=1, alpha=0.5,
+              extent=(mesh.x0, mesh.x0 + mesh.width, mesh.y0, mesh.y0 + mesh.height))
+    if nodes is not None:
+        graph = decode_graph(nodes, alive, task.space)
+        shape = topology(type(graph)(*(np.asarray(x) for x in graph)))
+        for poly in getattr(shape, "geoms", [shape]):
+            xy = np.asarray(poly.exterior.coords)
+            ax.plot(xy[:, 0], xy[:, 1], color="C0", lw=1.2)
+            for hole in poly.interiors:
+                xy = np.asarray(hole.coords)
+                ax.plot(xy[:, 0], xy[:, 1], color="C0", lw=0.8)
+    ax.set_xlim(mesh.x0, mesh.x0 + mesh.width)
+    ax.set_ylim(mesh.y0, mesh.y0 + mesh.height)
+    ax.set_aspect("equal")
+    ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--problems", nargs="+", default=["mbb", "inverter", "gripper"])
+    parser.add_argument("--generations", type=int, default=100)
+    parser.add_argument("--pop", type=int, default=100)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--simp-iter", type=int, default=200)
+    parser.add_argument("--gradient-steps", type=int, default=0,
+                        help="also run gradient-assisted PDNS with this many Adam steps")
+    parser.add_argument("--out", default="docs/img")
+    args = parser.parse_args(argv)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    print(f"jax {jax.__version__}, {jax.devices()[0].platform}, load {os.getloadavg()[0]:.1f}; "
+          f"PDNS pop {args.pop} x {args.generations} generations")
+    print(f"{'problem':>9} {'mesh':>6} {'V*':>4} {'variant':>9} {'FEM solves':>10} "
+          f"{'SIMP':>11} {'graph':>11} {'ratio':>6} {'SIMP s':>7} {'graph s':>8}")
+    for name in args.problems:
+        variants = [("plain", 0, args.generations)]
+        if args.gradient_steps:
+            s = args.gradient_steps
+            variants.append((f"grad x{s}", s, max(1, args.generations // (1 + s))))
+        res = None
+        for label, steps, gens in variants:
+            f_graph, nodes, alive, task, t_graph = graph_optimum(name, gens, args.pop, args.seed,
+                                                                steps)
+            if res is None:
+                res = simp(task.problem, n_iter=args.simp_iter)
+            ratio = f_graph / res.objective
+            mesh = task.problem.mesh
+            solves = args.pop * (gens + 1) * (1 + steps)
+            print(f"{name:>9} {f'{mesh.nelx}x{mesh.nely}':>6} {task.problem.volfrac:4.2f} "
+                  f"{label:>9} {solves:10d} {res.objective:11.5g} {f_graph:11.5g} {ratio:6.3f} "
+                  f"{res.seconds:7.1f} {t_graph:8.1f}", flush=True)
+            suffix = "" if steps == 0 else "_gradient"
+            figure(task, nodes, alive, res.rho,
+                   f"{name} ({label}): graph {f_graph:.4g} vs SIMP {res.objective:.4g} "
+                   f"(ratio {ratio:.2f})", out / f"topology_{name}{suffix}.png")
+
+
+if __name__ == "__main__":
+    main()
