@@ -112,7 +112,7 @@ def main(argv=None):
                 res = simp(task.problem, n_iter=args.simp_iter)
             ratio = f_graph / res.objective
             mesh = task.problem.mesh
-            solves = args.pop * (gens + 1) * (1 + steps)
+            solves = args.pop * (1 + gens * (1 + steps))
             print(f"{name:>9} {f'{mesh.nelx}x{mesh.nely}':>6} {task.problem.volfrac:4.2f} "
                   f"{label:>9} {solves:10d} {res.objective:11.5g} {f_graph:11.5g} {ratio:6.3f} "
                   f"{res.seconds:7.1f} {t_graph:8.1f}", flush=True)
