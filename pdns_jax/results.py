@@ -5,7 +5,7 @@ Schema (``docs/results.md``)::
     /                       attrs: config (TOML), version, task, n_objectives
     /generations/gNNNNNN    one group per logged generation (attrs: generation, n_evals)
         nodes [N, n_max, 4], alive [N, n_max], objectives [N, m], descriptors [N, d],
-        constraints [N], status [N], fitness [N]
+        constraints [N], status [N], overflow [N], fitness [N]
     /front                  the final feasible non-dominated designs (same datasets) plus
         densities [F, nely, nelx]; attrs: nelx, nely, element_width, element_height, x0, y0,
         row_order ("row 0 is the bottom row (smallest y)")
@@ -24,7 +24,8 @@ import h5py
 import numpy as np
 
 _COMPRESS = {"compression": "gzip", "compression_opts": 4}
-_FIELDS = ("nodes", "alive", "objectives", "descriptors", "constraints", "status", "fitness")
+_FIELDS = ("nodes", "alive", "objectives", "descriptors", "constraints", "status", "overflow",
+           "fitness")
 
 
 def _atomic(path: Path, write) -> None:

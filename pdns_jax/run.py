@@ -110,6 +110,7 @@ def record(state: EngineState) -> dict:
         "nodes": np.asarray(g.population.nodes), "alive": np.asarray(g.population.alive),
         "objectives": np.asarray(state.objectives), "descriptors": np.asarray(state.descriptors),
         "constraints": np.asarray(state.constraints), "status": np.asarray(g.status),
+        "overflow": np.asarray(g.overflow),
         "fitness": np.asarray(state.fitness),
     }
 
