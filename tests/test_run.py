@@ -1,6 +1,7 @@
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import h5py
@@ -143,3 +144,40 @@ def test_two_devices_give_the_single_device_result(straight, tmp_path):
         # designs held by void material only (compliance ~1e10, condition ~1e9) agree to
         # round-off of their conditioning
         np.testing.assert_allclose(ga["objectives"], gb["objectives"], rtol=1e-3)
+
+
+def test_killed_run_leaves_a_readable_results_file(tmp_path):
+    out = tmp_path / "run"
+    args = ["--config", str(ROOT / "configs/demo.toml"), "--out", str(out)]
+    args += [f"--set={s}" for s in TINY + ["budget.generations=100000"]]
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen([sys.executable, "-m", "pdns_jax.run", *args], env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.time() + 300
+        while time.time() < deadline:  # wait until a few generations are logged
+            time.sleep(1.0)
+            if (out / "results.h5").exists() and len(load(out)["generations"]) >= 3:
+                break
+        time.sleep(1.5)
+    finally:
+        proc.kill()  # SIGKILL: no handler runs
+        proc.wait()
+    res = load(out)
+    gens = [g["generation"] for g in res["generations"]]
+    assert len(gens) >= 3 and gens == list(range(len(gens)))
+
+
+def test_disk_full_is_a_one_line_error(tmp_path, capsys, monkeypatch):
+    import errno
+
+    from pdns_jax import results
+
+    def full(*args, **kwargs):
+        raise OSError(errno.ENOSPC, "No space left on device", str(tmp_path / "results.h5"))
+
+    monkeypatch.setattr(results.ResultsWriter, "append_generation", full)
+    base = ["--config", str(ROOT / "configs/demo.toml")] + [f"--set={s}" for s in TINY]
+    assert main([*base, "--out", str(tmp_path / "run")]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: No space left on device") and len(err.splitlines()) == 1
