@@ -24,7 +24,8 @@ of size ``b = 2 (min(nelx, nely) + 1)``. A block Cholesky factorisation (``lax.s
 strips, dense Cholesky and triangular solves on ``b x b`` blocks) is exact like a sparse direct
 solver, so it keeps its accuracy on void-heavy designs at stiffness contrast 1e-9 where
 preconditioned iterative solvers stall, and it batches over designs with ``vmap`` on CPU and GPU.
-Cost per design: about ``2.3 b^3 n_strips`` flops, memory ``3 b^2 n_strips`` floats. The choice
+Cost per design: about ``5 b^3 n_strips`` flops, memory ``4 b^2 n_strips`` floats at peak
+(``2 b^2 n_strips`` kept for the adjoint). The choice
 is measured against CHOLMOD and SuperLU in ``benchmarks/linear_throughput.py``.
 
 Gradients: ``solve_spd`` has a custom VJP (adjoint method) that reuses the factorisation: with
