@@ -7,7 +7,8 @@
 2. Reference optima at the paper's volume fractions (gripper 0.3, inverter 0.2, MBB 0.3), saved
    with their objectives to ``--out`` (npz: ``<name>_rho``, ``<name>_objective``,
    ``<name>_history``, ``<name>_settings``) for the comparison with graph-designed optima, and a
-   figure of densities and deformed shapes.
+   figure of densities and deformed shapes; also each problem at the other volume fractions
+   (``--other-volfracs``).
 
 Usage::
 
@@ -56,6 +57,8 @@ def main(argv=None):
     ap.add_argument("--figure", default="benchmarks/results/simp_optima.png")
     ap.add_argument("--n-iter", type=int, default=1000)
     ap.add_argument("--skip-checks", action="store_true")
+    ap.add_argument("--other-volfracs", default="0.2,0.3,0.5",
+                    help="also optimise each problem at these V* (stored as <name>_v<V*>_...)")
     args = ap.parse_args(argv)
     print(f"# {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC, "
           f"load {os.getloadavg()[0]:.1f}")
@@ -68,10 +71,14 @@ def main(argv=None):
                   f"{abs(ours - ref) / abs(ref):9.2e}", flush=True)
 
     store, results = {}, []
-    print(f"{'reference optimum':<20} {'mesh':>7} {'V*':>4} {'iters':>5} {'conv':>5} "
+    print(f"{'reference optimum':<24} {'mesh':>7} {'V*':>4} {'iters':>5} {'conv':>5} "
           f"{'objective':>11} {'volume':>7} {'s':>6}")
+    others = [float(v) for v in args.other_volfracs.split(",") if v]
+    runs = [(name, make, kw, None) for name, make, kw in REFERENCES]
     for name, make, kw in REFERENCES:
-        p = make()
+        runs += [(f"{name}_v{v:g}", make, kw, v) for v in others if v != make().volfrac]
+    for name, make, kw, vf in runs:
+        p = make() if vf is None else make().replace(volfrac=vf)
         res = simp(p, args.n_iter, **kw)
         settings = dict(kw, volfrac=p.volfrac, nelx=p.mesh.nelx, nely=p.mesh.nely,
                         penal=p.material.penal, e_min=p.material.e_min, nu=p.material.nu)
@@ -79,8 +86,9 @@ def main(argv=None):
         store[f"{name}_objective"] = res.objective
         store[f"{name}_history"] = res.history
         store[f"{name}_settings"] = json.dumps(settings)
-        results.append((p, res))
-        print(f"{name:<20} {p.mesh.nelx:>3}x{p.mesh.nely:<3} {p.volfrac:4.2f} {res.n_iter:5d} "
+        if vf is None:
+            results.append((p, res))
+        print(f"{name:<24} {p.mesh.nelx:>3}x{p.mesh.nely:<3} {p.volfrac:4.2f} {res.n_iter:5d} "
               f"{str(res.converged):>5} {res.objective:11.5g} {res.rho.mean():7.3f} "
               f"{res.seconds:6.1f}", flush=True)
     os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)

@@ -202,6 +202,8 @@ def test_batch_equals_single(problem):
         one = single(rhos[i])
         for a, b in zip(batched, one, strict=True):
             np.testing.assert_allclose(np.asarray(a[i]), np.asarray(b), rtol=1e-13, atol=1e-15)
+    chunked = jax.jit(lambda r: linear.objective_batch(problem, r, batch_size=2))(rhos)
+    np.testing.assert_allclose(np.asarray(chunked), np.asarray(batched[0]), rtol=1e-11)
 
 
 def test_void_designs_and_status_codes():
