@@ -60,8 +60,9 @@ def bench_jax(problem, batch, repeats, chunk):
     rhos = jnp.asarray(_designs(problem, batch))
     fn = jax.jit(lambda rs: linear.objective_batch(problem, rs, batch_size=min(chunk, batch)))
     t = time.perf_counter()
-    fn(rhos).block_until_ready()
+    fn = fn.lower(rhos).compile()  # ahead of time: compile separately from the runs
     compile_s = time.perf_counter() - t
+    fn(rhos).block_until_ready()  # warm-up
     run = _time(lambda: fn(rhos).block_until_ready(), repeats)
     return compile_s, run
 
