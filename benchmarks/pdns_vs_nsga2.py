@@ -36,9 +36,9 @@ LOG_EVERY = 10
 _SETUPS: dict = {}
 
 
-def setup(name, descriptor, kappa, k):
+def setup(name, descriptor, kappa, k, tiebreak):
     """One engine and evaluation per configuration, so later seeds reuse the compiled scan."""
-    key = (name, descriptor, kappa, k)
+    key = (name, descriptor, kappa, k, tiebreak)
     if key not in _SETUPS:
         n_var, _, pop, _, fn, _ = PROBLEMS[name]
 
@@ -47,14 +47,15 @@ def setup(name, descriptor, kappa, k):
             return f, (f if descriptor == "obj" else x), None
 
         variation = real_variation(np.zeros(n_var), np.ones(n_var))
-        _SETUPS[key] = (PDNS(pop_size=pop, variation=variation, kappa=kappa, k=k), evaluate)
+        engine = PDNS(pop_size=pop, variation=variation, kappa=kappa, k=k, tiebreak_space=tiebreak)
+        _SETUPS[key] = (engine, evaluate)
     return _SETUPS[key]
 
 
-def run_pdns(name, seed, descriptor, kappa, k):
+def run_pdns(name, seed, descriptor, kappa, k, tiebreak):
     n_var, m, pop, n_gen, _, _ = PROBLEMS[name]
     ref = np.full(m, 1.1)
-    engine, evaluate = setup(name, descriptor, kappa, k)
+    engine, evaluate = setup(name, descriptor, kappa, k, tiebreak)
     key = jax.random.key(seed)
     t0 = time.perf_counter()
     state = engine.init(key, jax.random.uniform(jax.random.fold_in(key, 1), (pop, n_var)), evaluate)
@@ -62,6 +63,7 @@ def run_pdns(name, seed, descriptor, kappa, k):
     hv_time = [0.0]
 
     def log(s, _m):
+        jax.block_until_ready(s)  # the generations themselves are not logging time
         t = time.perf_counter()
         curve.append((int(s.n_evals), hypervolume(np.asarray(s.objectives), ref)))
         hv_time[0] += time.perf_counter() - t
@@ -119,7 +121,13 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--problems", nargs="*", default=list(PROBLEMS))
     ap.add_argument("--seeds", type=int, default=3)
-    ap.add_argument("--descriptors", nargs="*", default=["obj", "x"])
+    ap.add_argument(
+        "--variants",
+        nargs="*",
+        default=["obj/descriptors", "x/descriptors", "x/objectives"],
+        help="PDNS variants DESCRIPTOR/TIEBREAK: descriptor 'obj' or 'x', over-full front "
+        "thinned in 'descriptors' or 'objectives' space",
+    )
     ap.add_argument(
         "--kappa",
         type=json.loads,
@@ -136,31 +144,33 @@ def main():
     )
     results = {}
     for name in a.problems:
-        algos = {f"PDNS ({d}, kappa={a.kappa[name]})": d for d in a.descriptors}
         results[name] = {}
-        for label, d in algos.items():
+        for variant in a.variants:
+            d, tb = variant.split("/")
+            label = f"PDNS (desc {d}, tie-break {tb[:3]}, kappa={a.kappa[name]})"
             results[name][label] = [
-                run_pdns(name, s, d, a.kappa[name], a.k) for s in range(a.seeds)
+                run_pdns(name, s, d, a.kappa[name], a.k, tb) for s in range(a.seeds)
             ]
             print(f"  {name} {label} done", flush=True)
         results[name]["NSGA-II (pymoo)"] = [run_nsga2(name, s) for s in range(a.seeds)]
         print(f"  {name} NSGA-II done", flush=True)
     print(
         "\n| problem | algorithm | evals | HV median [min, max] | HV optimum | diversity f | "
-        "diversity x | time s (median) |"
+        "diversity x | time s, seed 0 | time s, later seeds |"
     )
-    print("|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|")
     for name, per in results.items():
         for label, runs in per.items():
             print(
                 f"| {name} | {label} | {runs[0]['evals']} | {summary([r['hv'] for r in runs])} | "
                 f"{PROBLEMS[name][5]:.5f} | {np.median([r['div_f'] for r in runs]):.4f} | "
                 f"{np.median([r['div_x'] for r in runs]):.4f} | "
-                f"{np.median([r['time'] for r in runs]):.1f} |"
+                f"{runs[0]['time']:.2f} | "
+                f"{np.median([r['time'] for r in runs[1:]]) if len(runs) > 1 else np.nan:.2f} |"
             )
     print(
-        "\n(time: wall clock of the whole run without the hypervolume logging; PDNS includes "
-        "its jit compilation in every seed)"
+        "\n(time: wall clock of the whole run, hypervolume logging excluded; PDNS seed 0 "
+        "includes the jit compilation, later seeds reuse it)"
     )
     print(f"load after: {os.getloadavg()[0]:.2f}")
     if a.json:

@@ -265,7 +265,9 @@ def prune_most_crowded(
     return lax.cond(mask.sum() > n_keep, prune, lambda a: a, mask)
 
 
-@functools.partial(jax.jit, static_argnames=("n_keep", "k", "k_tiebreak", "keep_extremes"))
+@functools.partial(
+    jax.jit, static_argnames=("n_keep", "k", "k_tiebreak", "keep_extremes", "tiebreak_space")
+)
 def truncate(
     objectives: jax.Array,
     descriptors: jax.Array,
@@ -275,13 +277,15 @@ def truncate(
     k: int = 3,
     k_tiebreak: int | None = None,
     keep_extremes: bool = True,
+    tiebreak_space: str = "descriptors",
 ):
     """Indices of the ``n_keep`` survivors of an augmented population (paper "Culling").
 
     Order of survival: (1) valid feasible non-dominated rows (``+inf`` fitness), thinned by
     :func:`prune_most_crowded` when there are more than ``n_keep`` (with ``keep_extremes`` the
     front member with the lowest value of each objective is pruned last, so the ends of the front
-    stay, as NSGA-II's infinite crowding distance keeps them); (2) valid feasible dominated
+    stay, as NSGA-II's infinite crowding distance keeps them; ``tiebreak_space`` is the space of
+    that crowding: ``"descriptors"`` or ``"objectives"``); (2) valid feasible dominated
     rows by decreasing competition fitness; (3) valid infeasible rows by increasing violation;
     (4) rows with a non-finite objective, descriptor or constraint. A non-dominated feasible row
     is therefore never dropped while the front fits in ``n_keep``.
@@ -304,8 +308,16 @@ def truncate(
     if keep_extremes:
         ends = jnp.argmin(jnp.where(front[:, None], f, jnp.inf), axis=0)  # [m], lowest index
         protect = jnp.zeros(f.shape[0], bool).at[ends].set(True) & front
+    if tiebreak_space not in ("descriptors", "objectives"):
+        raise ValueError(
+            f"tiebreak_space must be 'descriptors' or 'objectives', got {tiebreak_space!r}"
+        )
     kept_front = prune_most_crowded(
-        d, front, n_keep, k=k if k_tiebreak is None else k_tiebreak, protect=protect
+        d if tiebreak_space == "descriptors" else f,
+        front,
+        n_keep,
+        k=k if k_tiebreak is None else k_tiebreak,
+        protect=protect,
     )
     tier = jnp.select(
         [kept_front, front, ok & (v == 0), ok],

@@ -100,6 +100,7 @@ class PDNS:
       kappa: tournament size.
       k_tiebreak: neighbours in the crowding tie-break on an over-full front (default ``k``).
       keep_extremes: prune the per-objective best front members last (see ``truncate``).
+      tiebreak_space: ``"descriptors"`` or ``"objectives"``, where the over-full front is thinned.
     """
 
     pop_size: int
@@ -109,12 +110,18 @@ class PDNS:
     kappa: int = 2
     k_tiebreak: int | None = None
     keep_extremes: bool = True
+    tiebreak_space: str = "descriptors"
 
     def __post_init__(self):
         for name in ("pop_size", "k", "kappa"):
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= 1):
                 raise ValueError(f"PDNS: {name} must be an integer >= 1, got {v!r}")
+        if self.tiebreak_space not in ("descriptors", "objectives"):
+            raise ValueError(
+                f"PDNS: tiebreak_space must be 'descriptors' or 'objectives', "
+                f"got {self.tiebreak_space!r}"
+            )
         for name in ("n_offspring", "k_tiebreak"):
             v = getattr(self, name)
             if v is not None and not (isinstance(v, int) and v >= 1):
@@ -144,6 +151,7 @@ class PDNS:
             k=self.k,
             k_tiebreak=self.k_tiebreak,
             keep_extremes=self.keep_extremes,
+            tiebreak_space=self.tiebreak_space,
         )
         return EngineState(
             genotypes=jax.tree_util.tree_map(lambda t: t[kept], genotypes),
@@ -185,6 +193,7 @@ class PDNS:
             k=self.k,
             k_tiebreak=self.k_tiebreak,
             keep_extremes=self.keep_extremes,
+            tiebreak_space=self.tiebreak_space,
         )
         return state._replace(
             genotypes=jax.tree_util.tree_map(lambda t: t[kept], geno),
@@ -219,14 +228,17 @@ class PDNS:
         log_every: int | None = None,
         callback: Callable[[EngineState, dict], None] | None = None,
         scan: bool = True,
+        jit: bool = True,
     ) -> tuple[EngineState, dict]:
         """Run ``n_generations``; returns the final state and the stacked per-generation metrics.
 
         With ``scan=True`` blocks of ``log_every`` generations run inside one jitted
         ``lax.scan`` (``evaluate`` must be a JAX function); with ``scan=False`` a Python loop calls
-        a jitted :meth:`step` (or the plain one when ``evaluate`` is not traceable: pass
-        ``scan=False`` and wrap nothing). ``callback(state, metrics_of_block)`` runs on the host
-        after each block (progress, costly metrics, checkpoints).
+        :meth:`step`, jitted unless ``jit=False`` (for an evaluation that cannot be traced; then
+        only selection, variation and truncation run compiled). ``callback(state, metrics)``
+        runs on the host after each block (progress, costly metrics, checkpoints). The compiled
+        functions are cached per ``(engine, evaluate)``: pass the same ``evaluate`` object to
+        reuse them.
         """
         if not (isinstance(n_generations, int) and n_generations >= 0):
             raise ValueError(f"n_generations must be an integer >= 0, got {n_generations!r}")
@@ -237,7 +249,7 @@ class PDNS:
         if scan:
             scanned = _scanner(self, evaluate)
         else:
-            stepped = _stepper(self, evaluate)
+            stepped = _stepper(self, evaluate) if jit else (lambda s: self.step(s, evaluate))
         done = 0
         while done < n_generations:
             n = min(block, n_generations - done)
