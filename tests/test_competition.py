@@ -253,3 +253,36 @@ def test_small_exhaustive_dominance():
         dom = np.asarray(dominance_matrix(jnp.asarray(f)))
         want = [[ref_dominates(f[j], 0.0, f[i], 0.0) for j in range(3)] for i in range(3)]
         np.testing.assert_array_equal(dom, want)
+
+
+def test_tiebreak_in_objective_space():
+    rng = np.random.default_rng(10)
+    t = np.sort(rng.random(25))
+    f = np.stack([t, 1 - t], 1)  # all non-dominated
+    d = rng.random((25, 3))  # unrelated descriptors
+    kept, _ = truncate(
+        jnp.asarray(f),
+        jnp.asarray(d),
+        None,
+        8,
+        k=2,
+        tiebreak_space="objectives",
+        keep_extremes=False,
+    )
+    assert set(np.asarray(kept).tolist()) == set(np.where(ref_prune(f, np.ones(25, bool), 8, 2))[0])
+    kept_d, _ = truncate(jnp.asarray(f), jnp.asarray(d), None, 8, k=2, keep_extremes=False)
+    assert set(np.asarray(kept_d).tolist()) == set(
+        np.where(ref_prune(d, np.ones(25, bool), 8, 2))[0]
+    )
+    with pytest.raises(ValueError, match="tiebreak_space"):
+        truncate(jnp.asarray(f), jnp.asarray(d), None, 8, tiebreak_space="genes")
+
+
+def test_keep_extremes_protects_per_objective_best():
+    # the best point in f1 sits in a tight cluster: crowding alone would remove it
+    t = np.concatenate([[0.0, 0.001, 0.002, 0.003], np.linspace(0.2, 1.0, 10)])
+    f = np.stack([t, 1 - t], 1)
+    args = (jnp.asarray(f), jnp.asarray(f), None, 6)
+    plain = set(np.asarray(truncate(*args, k=1, keep_extremes=False)[0]).tolist())
+    kept = set(np.asarray(truncate(*args, k=1)[0]).tolist())
+    assert 0 not in plain and {0, 13} <= kept
