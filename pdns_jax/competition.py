@@ -24,12 +24,15 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-# Elements of one [chunk, N, max(m, 8)] block: 2**24 float64 = 128 MiB.
-_CHUNK_ELEMENTS = 2**24
+# Elements of one [chunk, N] block: 2**18 float64 = 2 MiB, about a core's L2 cache. Measured on
+# the 2-core CPU here at N = 4096: 16-64 rows per chunk 106-114 ms, 1024 rows 192 ms.
+_CHUNK_ELEMENTS = 2**18
 
 
 def _chunk_rows(n: int, width: int) -> int:
-    return int(max(1, min(n, _CHUNK_ELEMENTS // max(1, n * max(width, 8)))))
+    """Rows per chunk; ``width`` counts only above ``_UNROLL`` (then ``[C, N, width]`` blocks)."""
+    per_row = n * (width if width > _UNROLL else 1)
+    return int(max(8, min(n, _CHUNK_ELEMENTS // max(1, per_row)))) if n > 8 else n
 
 
 def _prepare(objectives, descriptors, constraints):

@@ -99,9 +99,13 @@ def _pick(u, mask):
     ``u`` is one uniform in [0, 1): the ``floor(u * count)``-th ``True`` entry is chosen. One-hot
     masks and ``where`` instead of index scatters: batched scatters are slow on CPU.
     """
-    count = mask.sum()
-    r = jnp.minimum(jnp.floor(u * count).astype(jnp.int32), count - 1)
-    return mask & (jnp.cumsum(mask) == r + 1)
+    n = mask.shape[0]
+    # running count by a triangular product: XLA's cumsum lowers to a slow reduce-window on CPU
+    upper = jnp.asarray(np.triu(np.ones((n, n), np.float32)))
+    running = mask.astype(jnp.float32) @ upper
+    count = running[-1]
+    r = jnp.minimum(jnp.floor(u * count), count - 1)
+    return mask & (running == r + 1)
 
 
 def _free(space: DesignSpace):
@@ -256,8 +260,8 @@ def graph_variation(space: DesignSpace, cfg: GraphVariation = GraphVariation()) 
         n = children.nodes.shape[0]
         u = jax.random.uniform(k_u, (n, _N_UNIFORMS))
         z = jax.random.normal(k_z, (n, 4), children.nodes.dtype)
-        # materialise the draws: otherwise XLA fuses the generator into every consumer
-        u, z = jax.lax.optimization_barrier((u, z))
+        # materialise draws and children: otherwise XLA fuses their producers into every consumer
+        u, z, children = jax.lax.optimization_barrier((u, z, children))
         return jax.vmap(lambda ui, zi, x: _mutate(ui, zi, x, space, cfg))(u, z, children)
 
     return variation
