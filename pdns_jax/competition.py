@@ -211,6 +211,7 @@ def prune_most_crowded(
     *,
     k: int,
     protect: jax.Array | None = None,
+    first: jax.Array | None = None,
 ):
     """Remove the most crowded member of ``mask`` one at a time until ``n_keep`` remain.
 
@@ -227,6 +228,8 @@ def prune_most_crowded(
       k: neighbours in the crowding measure (static).
       protect: optional ``[M]`` bool, candidates removed only once no other candidate is left
         (the per-objective extremes in :func:`truncate`).
+      first: optional ``[M]`` bool, candidates removed (most crowded first) before all others
+        (the epsilon-dominated front members in :func:`truncate`).
 
     Returns:
       ``[M]`` bool, the surviving candidates (all of ``mask`` when it has at most ``n_keep``).
@@ -234,6 +237,7 @@ def prune_most_crowded(
     m = descriptors.shape[0]
     n_update = min(m, 8 * k)
     protect = jnp.zeros(m, bool) if protect is None else protect
+    first = jnp.zeros(m, bool) if first is None else first
 
     def stats(sq, alive):
         total, count, kth = _k_smallest(jnp.where(alive[None], sq, jnp.inf), k)
@@ -249,6 +253,7 @@ def prune_most_crowded(
             alive, crowd, kth = carry
             cand = alive & ~protect
             cand = jnp.where(cand.any(), cand, alive)
+            cand = jnp.where((cand & first).any(), cand & first, cand)
             victim = jnp.argmin(jnp.where(cand, crowd, jnp.inf))
             victim = jnp.where(cand[victim], victim, jnp.argmax(cand))  # all-inf guard
             alive = alive.at[victim].set(False)
@@ -269,7 +274,8 @@ def prune_most_crowded(
 
 
 @functools.partial(
-    jax.jit, static_argnames=("n_keep", "k", "k_tiebreak", "keep_extremes", "tiebreak_space")
+    jax.jit,
+    static_argnames=("n_keep", "k", "k_tiebreak", "keep_extremes", "tiebreak_space", "epsilon"),
 )
 def truncate(
     objectives: jax.Array,
@@ -281,17 +287,26 @@ def truncate(
     k_tiebreak: int | None = None,
     keep_extremes: bool = True,
     tiebreak_space: str = "descriptors",
+    epsilon: float = 0.0,
 ):
     """Indices of the ``n_keep`` survivors of an augmented population (paper "Culling").
 
-    Order of survival: (1) valid feasible non-dominated rows (``+inf`` fitness), thinned by
-    :func:`prune_most_crowded` when there are more than ``n_keep`` (with ``keep_extremes`` the
-    front member with the lowest value of each objective is pruned last, so the ends of the front
-    stay, as NSGA-II's infinite crowding distance keeps them; ``tiebreak_space`` is the space of
-    that crowding: ``"descriptors"`` or ``"objectives"``); (2) valid feasible dominated
-    rows by decreasing competition fitness; (3) valid infeasible rows by increasing violation;
-    (4) rows with a non-finite objective, descriptor or constraint. A non-dominated feasible row
-    is therefore never dropped while the front fits in ``n_keep``.
+    Order of survival:
+
+    1. valid feasible non-dominated rows (``+inf`` fitness), thinned by
+       :func:`prune_most_crowded` when there are more than ``n_keep``. With ``keep_extremes`` the
+       front member with the lowest value of each objective is pruned last (the ends of the
+       front stay, as NSGA-II's infinite crowding distance keeps them). ``tiebreak_space`` is the
+       space of that crowding, ``"descriptors"`` or ``"objectives"``. With ``epsilon > 0`` the
+       front members that another one epsilon-dominates (``f_j <= f_i + epsilon * range`` in
+       every objective, ``range`` the front's extent per objective, computed once on the
+       candidates) are pruned first: this removes the dominance-resistant points that a clamped
+       variable leaves on a face of the front;
+    2. valid feasible dominated rows by decreasing competition fitness;
+    3. valid infeasible rows by increasing violation;
+    4. rows with a non-finite objective, descriptor or constraint.
+
+    A non-dominated feasible row is therefore never dropped while the front fits in ``n_keep``.
 
     Args:
       objectives: ``[M, m]`` minimised; descriptors: ``[M, d]``; constraints: ``[M]`` or None.
@@ -315,12 +330,23 @@ def truncate(
         raise ValueError(
             f"tiebreak_space must be 'descriptors' or 'objectives', got {tiebreak_space!r}"
         )
+    first = None
+    if epsilon > 0:
+        lo = jnp.where(front[:, None], f, jnp.inf).min(0)
+        hi = jnp.where(front[:, None], f, -jnp.inf).max(0)
+        tol = epsilon * jnp.maximum(hi - lo, 0)
+        # out[i, j]: front member j epsilon-dominates front member i (dense [M, M], M = 2N)
+        eps_dom = jnp.all(f[None] <= f[:, None] + tol, -1) & ~jnp.eye(f.shape[0], dtype=bool)
+        eps_dom = eps_dom & front[None] & front[:, None]
+        # mutual epsilon-dominance (near-duplicates) is left to the crowding
+        first = (eps_dom & ~eps_dom.T).any(-1)
     kept_front = prune_most_crowded(
         d if tiebreak_space == "descriptors" else f,
         front,
         n_keep,
         k=k if k_tiebreak is None else k_tiebreak,
         protect=protect,
+        first=first,
     )
     tier = jnp.select(
         [kept_front, front, ok & (v == 0), ok],

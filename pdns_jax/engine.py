@@ -101,6 +101,7 @@ class PDNS:
       k_tiebreak: neighbours in the crowding tie-break on an over-full front (default ``k``).
       keep_extremes: prune the per-objective best front members last (see ``truncate``).
       tiebreak_space: ``"descriptors"`` or ``"objectives"``, where the over-full front is thinned.
+      epsilon: relative epsilon-dominance step of that thinning (0: off; see ``truncate``).
     """
 
     pop_size: int
@@ -111,6 +112,7 @@ class PDNS:
     k_tiebreak: int | None = None
     keep_extremes: bool = True
     tiebreak_space: str = "descriptors"
+    epsilon: float = 0.0
 
     def __post_init__(self):
         for name in ("pop_size", "k", "kappa"):
@@ -152,6 +154,7 @@ class PDNS:
             k_tiebreak=self.k_tiebreak,
             keep_extremes=self.keep_extremes,
             tiebreak_space=self.tiebreak_space,
+            epsilon=self.epsilon,
         )
         return EngineState(
             genotypes=jax.tree_util.tree_map(lambda t: t[kept], genotypes),
@@ -194,6 +197,7 @@ class PDNS:
             k_tiebreak=self.k_tiebreak,
             keep_extremes=self.keep_extremes,
             tiebreak_space=self.tiebreak_space,
+            epsilon=self.epsilon,
         )
         return state._replace(
             genotypes=jax.tree_util.tree_map(lambda t: t[kept], geno),
