@@ -286,3 +286,15 @@ def test_keep_extremes_protects_per_objective_best():
     plain = set(np.asarray(truncate(*args, k=1, keep_extremes=False)[0]).tolist())
     kept = set(np.asarray(truncate(*args, k=1)[0]).tolist())
     assert 0 not in plain and {0, 13} <= kept
+
+
+def test_epsilon_step_removes_dominance_resistant_point():
+    # p = (0.095, 2.0) is non-dominated only through a 0.005 lead in f1; it is isolated, so
+    # crowding alone keeps it; the epsilon step (1% of the front's range) removes it first
+    t = np.linspace(0.1, 1.0, 12)
+    f = np.concatenate([np.stack([t, 1 - t], 1), [[0.095, 2.0]]])
+    args = (jnp.asarray(f), jnp.asarray(f), None, 8)
+    plain = np.asarray(truncate(*args, keep_extremes=False)[0])
+    eps = np.asarray(truncate(*args, keep_extremes=False, epsilon=0.01)[0])
+    assert 12 in plain and 12 not in eps
+    assert np.isinf(np.asarray(competition_fitness(f, f))).all()  # all non-dominated
