@@ -36,9 +36,9 @@ LOG_EVERY = 10
 _SETUPS: dict = {}
 
 
-def setup(name, descriptor, kappa, k, tiebreak):
+def setup(name, descriptor, kappa, k, tiebreak, epsilon):
     """One engine and evaluation per configuration, so later seeds reuse the compiled scan."""
-    key = (name, descriptor, kappa, k, tiebreak)
+    key = (name, descriptor, kappa, k, tiebreak, epsilon)
     if key not in _SETUPS:
         n_var, _, pop, _, fn, _ = PROBLEMS[name]
 
@@ -47,15 +47,22 @@ def setup(name, descriptor, kappa, k, tiebreak):
             return f, (f if descriptor == "obj" else x), None
 
         variation = real_variation(np.zeros(n_var), np.ones(n_var))
-        engine = PDNS(pop_size=pop, variation=variation, kappa=kappa, k=k, tiebreak_space=tiebreak)
+        engine = PDNS(
+            pop_size=pop,
+            variation=variation,
+            kappa=kappa,
+            k=k,
+            tiebreak_space=tiebreak,
+            epsilon=epsilon,
+        )
         _SETUPS[key] = (engine, evaluate)
     return _SETUPS[key]
 
 
-def run_pdns(name, seed, descriptor, kappa, k, tiebreak):
+def run_pdns(name, seed, descriptor, kappa, k, tiebreak, epsilon):
     n_var, m, pop, n_gen, _, _ = PROBLEMS[name]
     ref = np.full(m, 1.1)
-    engine, evaluate = setup(name, descriptor, kappa, k, tiebreak)
+    engine, evaluate = setup(name, descriptor, kappa, k, tiebreak, epsilon)
     key = jax.random.key(seed)
     t0 = time.perf_counter()
     state = engine.init(key, jax.random.uniform(jax.random.fold_in(key, 1), (pop, n_var)), evaluate)
@@ -124,9 +131,15 @@ def main():
     ap.add_argument(
         "--variants",
         nargs="*",
-        default=["obj/descriptors", "x/descriptors", "x/objectives"],
-        help="PDNS variants DESCRIPTOR/TIEBREAK: descriptor 'obj' or 'x', over-full front "
-        "thinned in 'descriptors' or 'objectives' space",
+        default=[
+            "obj/descriptors/0",
+            "obj/descriptors/0.01",
+            "x/descriptors/0",
+            "x/objectives/0",
+            "x/objectives/0.01",
+        ],
+        help="PDNS variants DESCRIPTOR/TIEBREAK/EPSILON: descriptor 'obj' or 'x', over-full "
+        "front thinned in 'descriptors' or 'objectives' space, epsilon-dominance step (0: off)",
     )
     ap.add_argument(
         "--kappa",
@@ -146,10 +159,10 @@ def main():
     for name in a.problems:
         results[name] = {}
         for variant in a.variants:
-            d, tb = variant.split("/")
-            label = f"PDNS (desc {d}, tie-break {tb[:3]}, kappa={a.kappa[name]})"
+            d, tb, eps = variant.split("/")
+            label = f"PDNS (desc {d}, tie-break {tb[:3]}, eps {eps}, kappa={a.kappa[name]})"
             results[name][label] = [
-                run_pdns(name, s, d, a.kappa[name], a.k, tb) for s in range(a.seeds)
+                run_pdns(name, s, d, a.kappa[name], a.k, tb, float(eps)) for s in range(a.seeds)
             ]
             print(f"  {name} {label} done", flush=True)
         results[name]["NSGA-II (pymoo)"] = [run_nsga2(name, s) for s in range(a.seeds)]
