@@ -235,7 +235,10 @@ def prune_most_crowded(
       ``[M]`` bool, the surviving candidates (all of ``mask`` when it has at most ``n_keep``).
     """
     m = descriptors.shape[0]
-    n_update = min(m, 8 * k)
+    # rows recomputed after a removal: few (2k + 2) usually, up to 8k, else all. Measured at
+    # M = 600 -> 300, k = 3: one tier of 24 rows 16 ms; 8 rows 8 ms but 43 ms with 10-D
+    # descriptors (more fall-backs to all rows); two tiers 8 / 24 are fast in both
+    n_small, n_large = min(m, 2 * k + 2), min(m, 8 * k)
     protect = jnp.zeros(m, bool) if protect is None else protect
     first = jnp.zeros(m, bool) if first is None else first
 
@@ -259,12 +262,19 @@ def prune_most_crowded(
             alive = alive.at[victim].set(False)
             affected = alive & (sq[victim] <= kth)  # sq is symmetric: row = column
 
-            def some():
-                rows = jnp.nonzero(affected, size=n_update, fill_value=victim)[0]
-                c, t = stats(sq[rows], alive)
-                return crowd.at[rows].set(c), kth.at[rows].set(t)
+            def some(size):
+                def update():
+                    rows = jnp.nonzero(affected, size=size, fill_value=victim)[0]
+                    c, t = stats(sq[rows], alive)
+                    return crowd.at[rows].set(c), kth.at[rows].set(t)
 
-            crowd, kth = lax.cond(affected.sum() <= n_update, some, lambda: stats(sq, alive))
+                return update
+
+            n_aff = affected.sum()
+            branch = jnp.where(n_aff <= n_small, 0, jnp.where(n_aff <= n_large, 1, 2))
+            crowd, kth = lax.switch(
+                branch, [some(n_small), some(n_large), lambda: stats(sq, alive)]
+            )
             return alive, crowd, kth
 
         carry = (alive, *stats(sq, alive))
