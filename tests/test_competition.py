@@ -298,3 +298,13 @@ def test_epsilon_step_removes_dominance_resistant_point():
     eps = np.asarray(truncate(*args, keep_extremes=False, epsilon=0.01)[0])
     assert 12 in plain and 12 not in eps
     assert np.isinf(np.asarray(competition_fitness(f, f))).all()  # all non-dominated
+
+
+@pytest.mark.parametrize("n_dup", [6, 15, 40])
+def test_prune_update_tiers_match_reference(n_dup):
+    # n_dup identical points: a removal changes the neighbours of all of them, which exercises
+    # the small (2k+2), large (8k) and full-recompute update paths for k = 3
+    rng = np.random.default_rng(n_dup)
+    d = np.concatenate([np.full((n_dup, 10), 0.5), rng.random((50, 10))])
+    got = prune_most_crowded(jnp.asarray(d), jnp.ones(len(d), bool), 20, k=3)
+    np.testing.assert_array_equal(got, ref_prune(d, np.ones(len(d), bool), 20, 3))
