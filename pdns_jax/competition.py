@@ -24,15 +24,18 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-# Elements of one [chunk, N] block: 2**18 float64 = 2 MiB, about a core's L2 cache. Measured on
-# the 2-core CPU here at N = 4096: 16-64 rows per chunk 106-114 ms, 1024 rows 192 ms.
-_CHUNK_ELEMENTS = 2**18
+# Elements of one [chunk, N] block: 2**16 float64 = 512 KiB, well inside a core's L2 cache.
+# Measured on the 2-core CPU here: N = 600, 100 rows per chunk 1.8-2.1 ms, 300 rows 3.1-4.6 ms,
+# 436 rows (unbalanced, padded) 7 ms; N = 4096, 16-64 rows 106-114 ms, 1024 rows 192 ms.
+_CHUNK_ELEMENTS = 2**16
 
 
 def _chunk_rows(n: int, width: int) -> int:
     """Rows per chunk; ``width`` counts only above ``_UNROLL`` (then ``[C, N, width]`` blocks)."""
     per_row = n * (width if width > _UNROLL else 1)
-    return int(max(8, min(n, _CHUNK_ELEMENTS // max(1, per_row)))) if n > 8 else n
+    most = max(8, min(n, _CHUNK_ELEMENTS // max(1, per_row))) if n > 8 else n
+    n_chunks = -(-n // most)
+    return int(-(-n // n_chunks))  # balanced: padding stays below n_chunks rows
 
 
 def _prepare(objectives, descriptors, constraints):
