@@ -24,12 +24,18 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-# Elements of one [chunk, N, max(m, 8)] block: 2**24 float64 = 128 MiB.
-_CHUNK_ELEMENTS = 2**24
+# Elements of one [chunk, N] block: 2**16 float64 = 512 KiB, well inside a core's L2 cache.
+# Measured on the 2-core CPU here: N = 600, 100 rows per chunk 1.8-2.1 ms, 300 rows 3.1-4.6 ms,
+# 436 rows (unbalanced, padded) 7 ms; N = 4096, 16-64 rows 106-114 ms, 1024 rows 192 ms.
+_CHUNK_ELEMENTS = 2**16
 
 
 def _chunk_rows(n: int, width: int) -> int:
-    return int(max(1, min(n, _CHUNK_ELEMENTS // max(1, n * max(width, 8)))))
+    """Rows per chunk; ``width`` counts only above ``_UNROLL`` (then ``[C, N, width]`` blocks)."""
+    per_row = n * (width if width > _UNROLL else 1)
+    most = max(8, min(n, _CHUNK_ELEMENTS // max(1, per_row))) if n > 8 else n
+    n_chunks = -(-n // most)
+    return int(-(-n // n_chunks))  # balanced: padding stays below n_chunks rows
 
 
 def _prepare(objectives, descriptors, constraints):
@@ -208,6 +214,7 @@ def prune_most_crowded(
     *,
     k: int,
     protect: jax.Array | None = None,
+    first: jax.Array | None = None,
 ):
     """Remove the most crowded member of ``mask`` one at a time until ``n_keep`` remain.
 
@@ -224,13 +231,19 @@ def prune_most_crowded(
       k: neighbours in the crowding measure (static).
       protect: optional ``[M]`` bool, candidates removed only once no other candidate is left
         (the per-objective extremes in :func:`truncate`).
+      first: optional ``[M]`` bool, candidates removed (most crowded first) before all others
+        (the epsilon-dominated front members in :func:`truncate`).
 
     Returns:
       ``[M]`` bool, the surviving candidates (all of ``mask`` when it has at most ``n_keep``).
     """
     m = descriptors.shape[0]
-    n_update = min(m, 8 * k)
+    # rows recomputed after a removal: few (2k + 2) usually, up to 8k, else all. Measured at
+    # M = 600 -> 300, k = 3: one tier of 24 rows 16 ms; 8 rows 8 ms but 43 ms with 10-D
+    # descriptors (more fall-backs to all rows); two tiers 8 / 24 are fast in both
+    n_small, n_large = min(m, 2 * k + 2), min(m, 8 * k)
     protect = jnp.zeros(m, bool) if protect is None else protect
+    first = jnp.zeros(m, bool) if first is None else first
 
     def stats(sq, alive):
         total, count, kth = _k_smallest(jnp.where(alive[None], sq, jnp.inf), k)
@@ -246,17 +259,25 @@ def prune_most_crowded(
             alive, crowd, kth = carry
             cand = alive & ~protect
             cand = jnp.where(cand.any(), cand, alive)
+            cand = jnp.where((cand & first).any(), cand & first, cand)
             victim = jnp.argmin(jnp.where(cand, crowd, jnp.inf))
             victim = jnp.where(cand[victim], victim, jnp.argmax(cand))  # all-inf guard
             alive = alive.at[victim].set(False)
             affected = alive & (sq[victim] <= kth)  # sq is symmetric: row = column
 
-            def some():
-                rows = jnp.nonzero(affected, size=n_update, fill_value=victim)[0]
-                c, t = stats(sq[rows], alive)
-                return crowd.at[rows].set(c), kth.at[rows].set(t)
+            def some(size):
+                def update():
+                    rows = jnp.nonzero(affected, size=size, fill_value=victim)[0]
+                    c, t = stats(sq[rows], alive)
+                    return crowd.at[rows].set(c), kth.at[rows].set(t)
 
-            crowd, kth = lax.cond(affected.sum() <= n_update, some, lambda: stats(sq, alive))
+                return update
+
+            n_aff = affected.sum()
+            branch = jnp.where(n_aff <= n_small, 0, jnp.where(n_aff <= n_large, 1, 2))
+            crowd, kth = lax.switch(
+                branch, [some(n_small), some(n_large), lambda: stats(sq, alive)]
+            )
             return alive, crowd, kth
 
         carry = (alive, *stats(sq, alive))
@@ -265,7 +286,10 @@ def prune_most_crowded(
     return lax.cond(mask.sum() > n_keep, prune, lambda a: a, mask)
 
 
-@functools.partial(jax.jit, static_argnames=("n_keep", "k", "k_tiebreak", "keep_extremes"))
+@functools.partial(
+    jax.jit,
+    static_argnames=("n_keep", "k", "k_tiebreak", "keep_extremes", "tiebreak_space", "epsilon"),
+)
 def truncate(
     objectives: jax.Array,
     descriptors: jax.Array,
@@ -275,16 +299,27 @@ def truncate(
     k: int = 3,
     k_tiebreak: int | None = None,
     keep_extremes: bool = True,
+    tiebreak_space: str = "descriptors",
+    epsilon: float = 0.0,
 ):
     """Indices of the ``n_keep`` survivors of an augmented population (paper "Culling").
 
-    Order of survival: (1) valid feasible non-dominated rows (``+inf`` fitness), thinned by
-    :func:`prune_most_crowded` when there are more than ``n_keep`` (with ``keep_extremes`` the
-    front member with the lowest value of each objective is pruned last, so the ends of the front
-    stay, as NSGA-II's infinite crowding distance keeps them); (2) valid feasible dominated
-    rows by decreasing competition fitness; (3) valid infeasible rows by increasing violation;
-    (4) rows with a non-finite objective, descriptor or constraint. A non-dominated feasible row
-    is therefore never dropped while the front fits in ``n_keep``.
+    Order of survival:
+
+    1. valid feasible non-dominated rows (``+inf`` fitness), thinned by
+       :func:`prune_most_crowded` when there are more than ``n_keep``. With ``keep_extremes`` the
+       front member with the lowest value of each objective is pruned last (the ends of the
+       front stay, as NSGA-II's infinite crowding distance keeps them). ``tiebreak_space`` is the
+       space of that crowding, ``"descriptors"`` or ``"objectives"``. With ``epsilon > 0`` the
+       front members that another one epsilon-dominates (``f_j <= f_i + epsilon * range`` in
+       every objective, ``range`` the front's extent per objective, computed once on the
+       candidates) are pruned first: this removes the dominance-resistant points that a clamped
+       variable leaves on a face of the front;
+    2. valid feasible dominated rows by decreasing competition fitness;
+    3. valid infeasible rows by increasing violation;
+    4. rows with a non-finite objective, descriptor or constraint.
+
+    A non-dominated feasible row is therefore never dropped while the front fits in ``n_keep``.
 
     Args:
       objectives: ``[M, m]`` minimised; descriptors: ``[M, d]``; constraints: ``[M]`` or None.
@@ -304,8 +339,27 @@ def truncate(
     if keep_extremes:
         ends = jnp.argmin(jnp.where(front[:, None], f, jnp.inf), axis=0)  # [m], lowest index
         protect = jnp.zeros(f.shape[0], bool).at[ends].set(True) & front
+    if tiebreak_space not in ("descriptors", "objectives"):
+        raise ValueError(
+            f"tiebreak_space must be 'descriptors' or 'objectives', got {tiebreak_space!r}"
+        )
+    first = None
+    if epsilon > 0:
+        lo = jnp.where(front[:, None], f, jnp.inf).min(0)
+        hi = jnp.where(front[:, None], f, -jnp.inf).max(0)
+        tol = epsilon * jnp.maximum(hi - lo, 0)
+        # out[i, j]: front member j epsilon-dominates front member i (dense [M, M], M = 2N)
+        eps_dom = jnp.all(f[None] <= f[:, None] + tol, -1) & ~jnp.eye(f.shape[0], dtype=bool)
+        eps_dom = eps_dom & front[None] & front[:, None]
+        # mutual epsilon-dominance (near-duplicates) is left to the crowding
+        first = (eps_dom & ~eps_dom.T).any(-1)
     kept_front = prune_most_crowded(
-        d, front, n_keep, k=k if k_tiebreak is None else k_tiebreak, protect=protect
+        d if tiebreak_space == "descriptors" else f,
+        front,
+        n_keep,
+        k=k if k_tiebreak is None else k_tiebreak,
+        protect=protect,
+        first=first,
     )
     tier = jnp.select(
         [kept_front, front, ok & (v == 0), ok],
