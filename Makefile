@@ -12,7 +12,7 @@ $(VENV)/.installed: pyproject.toml
 install: $(VENV)/.installed
 
 test: $(VENV)/.installed
-	OPENBLAS_NUM_THREADS=1 $(PY) -m pytest -x -q -p no:cacheprovider
+	$(PY) -m pytest -x -q -p no:cacheprovider
 
 demo: $(VENV)/.installed
 	rm -rf demo_out

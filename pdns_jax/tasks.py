@@ -78,6 +78,7 @@ class StructuralTask:
     rasteriser: Rasteriser
     features: tuple[str, ...] = DEFAULT_DESCRIPTOR
     volume_objective: bool = False
+    fem_batch: int | None = None  # FEM solves vmapped together; None: the whole batch at once
 
     @property
     def n_objectives(self) -> int:
@@ -88,21 +89,32 @@ class StructuralTask:
         graph = decode_graph(nodes, alive, self.space)
         return graph, densities(graph, self.rasteriser)
 
-    def evaluate_one(self, nodes, alive) -> Evaluation:
-        graph, rho = self.design(nodes, alive)
-        value, status, _ = linear.evaluate(self.problem, rho)
-        volume = linear.volume_fraction(self.problem, rho)
-        objectives = jnp.stack([value, volume]) if self.volume_objective else value[None]
-        desc = descriptor(DescriptorInput(nodes, graph, rho), self.features)
-        seed = jnp.arange(self.space.n_max) == 0
-        linked = reachable(graph.adjacency, seed)[: self.space.n_fixed].all()
-        constraint = jnp.where(linked, volume - self.problem.volfrac, 1.0)
-        return Evaluation(objectives, desc, constraint, status,
-                          edge_overflow(graph, self.rasteriser))
-
     def evaluate(self, population: Population) -> Evaluation:
-        """Batched evaluation of ``population`` (``nodes [B, n_max, 4]``); jittable."""
-        return jax.vmap(self.evaluate_one)(population.nodes, population.alive)
+        """Batched evaluation of ``population`` (``nodes [B, n_max, 4]``); jittable.
+
+        Decoding, rasterisation and descriptors are vmapped over the batch; the FEM solves run
+        ``fem_batch`` designs at a time (``lax.map``; one at a time is fastest on a CPU, the
+        whole batch on a GPU or when the batch is sharded over devices).
+        """
+        graphs, rho = jax.vmap(self.design)(population.nodes, population.alive)
+
+        def fem(r):
+            value, status, _ = linear.evaluate(self.problem, r)
+            return value, status, linear.volume_fraction(self.problem, r)
+
+        if self.fem_batch is None:
+            value, status, volume = jax.vmap(fem)(rho)
+        else:
+            value, status, volume = jax.lax.map(fem, rho, batch_size=self.fem_batch)
+        objectives = jnp.stack([value, volume], 1) if self.volume_objective else value[:, None]
+        desc = jax.vmap(lambda n, g, r: descriptor(DescriptorInput(n, g, r), self.features))(
+            population.nodes, graphs, rho)
+        seed = jnp.arange(self.space.n_max) == 0
+        linked = jax.vmap(lambda a: reachable(a, seed)[: self.space.n_fixed].all())(
+            graphs.adjacency)
+        constraint = jnp.where(linked, volume - self.problem.volfrac, 1.0)
+        overflow = jax.vmap(lambda g: edge_overflow(g, self.rasteriser))(graphs)
+        return Evaluation(objectives, desc, constraint, status, overflow)
 
 
 def make_task(config) -> StructuralTask:
@@ -126,4 +138,8 @@ def make_task(config) -> StructuralTask:
         )
     space = DesignSpace.with_fixed_points(g.n_max, bounds, points, d_max=g.d_max, th_max=g.th_max)
     features = check_names(config.descriptor.features or DEFAULT_DESCRIPTOR)
-    return StructuralTask(t.name, problem, space, Rasteriser(mesh), features, t.volume_objective)
+    # One FEM solve at a time is fastest on one CPU device (docs/benchmarks_linear.md); whole
+    # batches on accelerators and when the batch is sharded over several devices.
+    single_cpu = jax.default_backend() == "cpu" and jax.device_count() == 1
+    return StructuralTask(t.name, problem, space, Rasteriser(mesh), features, t.volume_objective,
+                          fem_batch=1 if single_cpu else None)
