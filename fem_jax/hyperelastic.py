@@ -1,0 +1,253 @@
+"""Elastic energy of a density-described design on Q4 elements (2x2 Gauss), void treatment.
+
+One design is a density field ``rho [nely, nelx]`` on a :class:`~fem_jax.mesh.StructuredMesh`
+(optionally with mapped node coordinates, e.g. the Cook's-membrane trapezoid). Its elastic
+energy is a sum of element energies::
+
+    Psi(u) = sum_e s(rho_e) sum_q w_q W_e(H_q(u)),   H_q = grad u at Gauss point q,
+
+with ``w_q`` = Gauss weight x det(dX/dxi) x thickness (mm^3) and ``W_e`` the material's energy
+density. Gradients and element Hessians come from JAX autodiff of the element energy, batched
+over elements with ``vmap``.
+
+Void treatment (``VoidModel``), following Wang, Lazarov & Sigmund (2014), "Interpolation scheme
+for fictitious domain techniques and topology optimization of finite strain elastic problems",
+CMAME 276:
+
+* stiffness interpolation ``s(rho) = e_min + (1 - e_min) rho^penal`` (SIMP with a floor);
+* energy interpolation: the finite-strain energy is evaluated on a scaled displacement and
+  completed by linear elasticity, ``W_e(H) = W_NH(gamma H) - W_lin(gamma H) + W_lin(H)``, with
+  the smooth threshold ``gamma(rho) = (tanh(beta eta) + tanh(beta (rho - eta))) / (tanh(beta
+  eta) + tanh(beta (1 - eta)))``. Solid elements (``gamma ~ 1``) get the full Neo-Hookean
+  energy; void elements (``gamma ~ 0``) a convex quadratic energy that cannot invert or lose
+  rank however much they are distorted, so they never stop Newton. Between the two the energy is
+  smooth in ``rho``, and its small-strain limit is linear elasticity for every ``rho``;
+* node elimination: nodes that touch no element with ``rho > node_threshold`` are held at zero
+  displacement (their DOFs become fixed), which removes the near-singular modes of void regions.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from fem_jax.materials import Material, linear_energy_density, neo_hookean_energy_density
+from fem_jax.mesh import StructuredMesh
+
+__all__ = ["VoidModel", "ElasticTerm", "q4_geometry", "project_psd"]
+
+_G = 1.0 / math.sqrt(3.0)
+_GAUSS = np.array([[-_G, -_G], [_G, -_G], [_G, _G], [-_G, _G]])
+_NODES = np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]])
+
+
+def q4_geometry(mesh: StructuredMesh, coords=None, thickness: float = 1.0):
+    """Shape-function gradients and quadrature weights of every element (2x2 Gauss).
+
+    Args:
+      mesh: the structured mesh (connectivity).
+      coords: optional reference node coordinates ``[n_nodes, 2]`` (mm) replacing
+        ``mesh.coords`` (a mapped mesh with the same connectivity).
+      thickness: out-of-plane thickness (mm).
+
+    Returns:
+      ``grads`` float64 ``[n_el, 4, 4, 2]`` (element, Gauss point, node, d/dX_j) in 1/mm and
+      ``weights`` float64 ``[n_el, 4]`` in mm^3.
+    """
+    xy = np.asarray(mesh.coords if coords is None else coords, dtype=np.float64)
+    if xy.shape != (mesh.n_nodes, 2) or not np.all(np.isfinite(xy)):
+        raise ValueError(f"coords must be finite with shape {(mesh.n_nodes, 2)}, got {xy.shape}")
+    xe = xy[mesh.elements]  # [n_el, 4, 2]
+    xi, eta = _GAUSS[:, 0:1], _GAUSS[:, 1:2]  # [4(q), 1]
+    dn_dxi = 0.25 * _NODES[None, :, 0] * (1.0 + _NODES[None, :, 1] * eta)  # [q, a]
+    dn_deta = 0.25 * _NODES[None, :, 1] * (1.0 + _NODES[None, :, 0] * xi)
+    dn = np.stack([dn_dxi, dn_deta], axis=-1)  # [q, a, 2]
+    jac = np.einsum("qak,eai->eqik", dn, xe)  # dX_i/dxi_k  [e, q, 2, 2]
+    det = np.linalg.det(jac)
+    if np.any(det <= 0):
+        raise ValueError(f"element geometry is inverted or degenerate: min det J = {det.min()}")
+    grads = np.einsum("qak,eqki->eqai", dn, np.linalg.inv(jac))
+    return grads, det * thickness
+
+
+def project_psd(mats):
+    """Clamp negative eigenvalues of symmetric matrices ``[..., n, n]`` to zero."""
+    sym = 0.5 * (mats + jnp.swapaxes(mats, -1, -2))
+    lam, vec = jnp.linalg.eigh(sym)
+    return jnp.einsum("...ik,...k,...jk->...ij", vec, jnp.maximum(lam, 0.0), vec)
+
+
+@dataclasses.dataclass(frozen=True)
+class VoidModel:
+    """Density interpolation of stiffness and of the energy (see the module docstring).
+
+    Attributes:
+      penal: SIMP exponent of the stiffness interpolation.
+      e_min: stiffness floor (fraction of E) of void elements.
+      eta, beta: threshold density and sharpness of the energy-interpolation threshold gamma.
+      node_threshold: nodes touching no element denser than this are eliminated.
+    """
+
+    penal: float = 3.0
+    e_min: float = 1e-6
+    eta: float = 0.01
+    beta: float = 500.0
+    node_threshold: float = 0.01
+
+    def __post_init__(self):
+        if not self.penal >= 1:
+            raise ValueError(f"VoidModel: penal must be >= 1, got {self.penal!r}")
+        if not 0 < self.e_min < 1:
+            raise ValueError(f"VoidModel: e_min must lie in (0, 1), got {self.e_min!r}")
+        if not (0 < self.eta < 1 and self.beta > 0):
+            raise ValueError(f"VoidModel: need 0 < eta < 1, beta > 0, got {self.eta}, {self.beta}")
+        if not 0 <= self.node_threshold < 1:
+            raise ValueError(f"VoidModel: node_threshold must lie in [0, 1), got "
+                             f"{self.node_threshold!r}")
+
+    def stiffness(self, rho):
+        """``s(rho)``: stiffness scale of each element, same shape as ``rho``."""
+        return self.e_min + (1.0 - self.e_min) * jnp.clip(rho, 0.0, 1.0) ** self.penal
+
+    def gamma(self, rho):
+        """Energy-interpolation threshold ``gamma(rho)`` in [0, 1]."""
+        b, h = self.beta, self.eta
+        num = math.tanh(b * h) + jnp.tanh(b * (jnp.clip(rho, 0.0, 1.0) - h))
+        return num / (math.tanh(b * h) + math.tanh(b * (1.0 - h)))
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class ElasticTerm:
+    """Elastic energy term of the incremental potential (one design).
+
+    Reads ``data["densities"]`` (``[nely, nelx]`` or ``[n_el]``, in [0, 1]). Static: build it
+    once per scene and close over it.
+
+    Attributes:
+      mesh: the structured mesh.
+      material: the solid (``material.thickness`` scales the quadrature weights).
+      void: the density interpolation.
+      grads, weights: from :func:`q4_geometry` (use :meth:`create`).
+      j_min_ratio: the step filter keeps ``J >= j_min_ratio * J_current`` at every Gauss point
+        of every element whose finite-strain energy is evaluated.
+    """
+
+    mesh: StructuredMesh
+    material: Material
+    void: VoidModel
+    grads: np.ndarray
+    weights: np.ndarray
+    j_min_ratio: float = 0.1
+
+    @classmethod
+    def create(cls, mesh, material=None, void=None, coords=None, j_min_ratio: float = 0.1):
+        """Precompute the element geometry (``coords``: optional mapped node coordinates;
+        ``material``, ``void`` default to ``Material()``, ``VoidModel()``)."""
+        material = Material() if material is None else material
+        void = VoidModel() if void is None else void
+        grads, weights = q4_geometry(mesh, coords, material.thickness)
+        return cls(mesh, material, void, grads, weights, j_min_ratio)
+
+    @property
+    def nonlinear(self) -> bool:
+        return self.material.model == "neo_hookean"
+
+    def _rho(self, data):
+        return jnp.reshape(data["densities"], (self.mesh.n_elements,))
+
+    def _density(self, h, gamma):
+        """Energy density (MPa) at one Gauss point with displacement gradient ``h [2, 2]``."""
+        m = self.material
+        w_lin = linear_energy_density(h, m.mu, m.lam, m.plane)
+        if not self.nonlinear:
+            return w_lin
+        gh = gamma * h
+        return (neo_hookean_energy_density(gh, m.mu, m.kappa, m.plane)
+                - linear_energy_density(gh, m.mu, m.lam, m.plane) + w_lin)
+
+    def _gauss_state(self, u, data):
+        """Displacement gradients ``[n_el, 4, 2, 2]``, Gauss weights x stiffness ``[n_el, 4]``
+        and thresholds ``gamma`` ``[n_el]``."""
+        rho = self._rho(data)
+        ue = u[jnp.asarray(self.mesh.element_dofs)].reshape(-1, 4, 2)
+        h = jnp.einsum("eai,eqaj->eqij", ue, jnp.asarray(self.grads, u.dtype))
+        ws = jnp.asarray(self.weights, u.dtype) * self.void.stiffness(rho).astype(u.dtype)[:, None]
+        return h, ws, self.void.gamma(rho).astype(u.dtype)
+
+    def element_energies(self, u, data):
+        """Energy of each element (N mm), ``[n_el]``; ``+inf`` where a Gauss point inverts."""
+        h, ws, gamma = self._gauss_state(u, data)
+        w = jax.vmap(jax.vmap(self._density, (0, None)))(h, gamma)
+        return jnp.sum(ws * w, axis=1)
+
+    def energy(self, u, data):
+        """Elastic energy (N mm) of displacement ``u [n_dofs]`` (mm)."""
+        return jnp.sum(self.element_energies(u, data))
+
+    def element_hessians(self, u, data):
+        """Element Hessians ``[n_el, 8, 8]`` (N/mm) in the DOF order of ``mesh.element_dofs``.
+
+        Built from the material tangent ``d^2 W / dH^2`` at each Gauss point (autodiff) and the
+        shape-function gradients.
+        """
+        h, ws, gamma = self._gauss_state(u, data)
+        tangent = jax.vmap(jax.vmap(jax.hessian(self._density), (0, None)))(h, gamma)
+        grads = jnp.asarray(self.grads, u.dtype)
+        ke = jnp.einsum("eq,eqaj,eqijkl,eqbl->eaibk", ws, grads, tangent, grads)
+        return ke.reshape(-1, 8, 8)
+
+    def max_step(self, u, du, data):
+        """Largest step ``alpha`` in (0, 1] along ``du`` keeping ``J >= j_min_ratio J(u)``.
+
+        ``J(alpha) = det(I + gamma (H + alpha dH))`` is quadratic in ``alpha`` at each Gauss
+        point; the filter takes its first crossing of ``j_min_ratio J(u)``.
+        """
+        if not self.nonlinear:
+            return jnp.ones((), u.dtype)
+        h, _, gamma = self._gauss_state(u, data)
+        dh, _, _ = self._gauss_state(du, data)
+        h = gamma[:, None, None, None] * h
+        dh = gamma[:, None, None, None] * dh
+        f = h + jnp.eye(2, dtype=u.dtype)
+        j0 = f[..., 0, 0] * f[..., 1, 1] - f[..., 0, 1] * f[..., 1, 0]
+        c1 = (f[..., 0, 0] * dh[..., 1, 1] + f[..., 1, 1] * dh[..., 0, 0]
+              - f[..., 0, 1] * dh[..., 1, 0] - f[..., 1, 0] * dh[..., 0, 1])
+        c2 = dh[..., 0, 0] * dh[..., 1, 1] - dh[..., 0, 1] * dh[..., 1, 0]
+        root = _first_positive_root(c2, c1, (1.0 - self.j_min_ratio) * j0)
+        return jnp.minimum(1.0, jnp.min(root)).astype(u.dtype)
+
+    def active_dofs(self, data):
+        """DOFs of nodes touching material (``rho > node_threshold``): bool ``[n_dofs]``."""
+        solid = self._rho(data) > self.void.node_threshold
+        touched = jnp.zeros(self.mesh.n_nodes, bool).at[jnp.asarray(self.mesh.elements)].max(
+            jnp.broadcast_to(solid[:, None], (self.mesh.n_elements, 4))
+        )
+        return jnp.repeat(touched, 2)
+
+    def lumped_mass(self, data, dtype=jnp.float64):
+        """Row-sum lumped mass of each DOF (t), ``[n_dofs]``; element mass scales with
+        ``e_min + (1 - e_min) rho`` (no penalisation: mass is proportional to material)."""
+        rho = jnp.clip(self._rho(data), 0.0, 1.0)
+        scale = self.void.e_min + (1.0 - self.void.e_min) * rho
+        m_el = self.material.density * jnp.asarray(self.weights, dtype).sum(axis=1) * scale
+        m_node = jnp.zeros(self.mesh.n_nodes, dtype).at[jnp.asarray(self.mesh.elements)].add(
+            jnp.broadcast_to(0.25 * m_el[:, None], (self.mesh.n_elements, 4))
+        )
+        return jnp.repeat(m_node, 2)
+
+
+def _first_positive_root(a, b, c):
+    """Smallest root > 0 of ``a x^2 + b x + c`` with ``c > 0`` (``+inf`` if none)."""
+    inf = jnp.asarray(jnp.inf, c.dtype)
+    disc = b * b - 4.0 * a * c
+    sq = jnp.sqrt(jnp.maximum(disc, 0.0))
+    q = -0.5 * (b + jnp.where(b >= 0, sq, -sq))
+    r1 = jnp.where(a != 0, q / jnp.where(a != 0, a, 1.0), inf)
+    r2 = jnp.where(q != 0, c / jnp.where(q != 0, q, 1.0), inf)
+    r1 = jnp.where(r1 > 0, r1, inf)
+    r2 = jnp.where(r2 > 0, r2, inf)
+    return jnp.where(disc >= 0, jnp.minimum(r1, r2), inf)

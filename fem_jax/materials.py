@@ -1,0 +1,141 @@
+"""Strain-energy densities of the solid: compressible Neo-Hookean and linear elasticity.
+
+Units: mm, N, MPa (energy densities in N mm / mm^3 = MPa), mass density in t / mm^3 (so that
+forces come out in N with times in s). Every density is a function of the 2x2 in-plane
+displacement gradient ``H = grad u`` (``F = I + H``) at one quadrature point.
+
+Neo-Hookean energy (the compressible form of the deal.II code gallery's finite-strain example)::
+
+    W(F3) = kappa / 4 (J^2 - 1 - 2 ln J) + mu / 2 (J^(-2/3) tr(F3^T F3) - 3),  J = det F3,
+
+with ``mu = E / (2 (1 + nu))`` and ``kappa = E / (3 (1 - 2 nu))``; its linearisation at ``F = I``
+is linear elasticity with Lame constants ``lam = kappa - 2 mu / 3`` and ``mu`` (the same E, nu).
+
+Planar reduction. ``plane="strain"`` (default) sets ``F33 = 1``. The gripper fingers are
+extruded parts 20 mm deep whose beams are only a few mm wide in the plane: the out-of-plane
+dimension is much larger than the in-plane section, so out-of-plane strain is constrained
+(plane strain), unlike a thin sheet loaded in its plane (plane stress). ``plane="stress"``
+finds the stretch ``F33 > 0`` with ``dW/dF33 = 0`` by a few Newton iterations per quadrature
+point (unrolled, so autodiff differentiates the converged map: its gradient is the plane-stress
+stress and its Hessian includes the static condensation of ``F33``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax.numpy as jnp
+
+__all__ = ["Material", "linear_energy_density", "neo_hookean_energy_density"]
+
+_MODELS = ("neo_hookean", "linear")
+_PLANES = ("strain", "stress")
+_PLANE_STRESS_ITERS = 8
+
+
+@dataclasses.dataclass(frozen=True)
+class Material:
+    """Isotropic solid. Static (hashable): part of a scene's configuration.
+
+    Attributes:
+      E: Young's modulus (MPa, > 0). Default: Elastic-50A-like elastomer of the grippers.
+      nu: Poisson's ratio, in (-1, 0.5).
+      model: ``"neo_hookean"`` (finite strain) or ``"linear"`` (small-strain elasticity).
+      plane: ``"strain"`` (``F33 = 1``, default, extruded parts) or ``"stress"``.
+      thickness: out-of-plane thickness (mm, > 0): energies and forces are per this thickness.
+      density: mass density (t / mm^3, >= 0): only read by scenes with inertia.
+    """
+
+    E: float = 1.5
+    nu: float = 0.45
+    model: str = "neo_hookean"
+    plane: str = "strain"
+    thickness: float = 20.0
+    density: float = 1.1e-9
+
+    def __post_init__(self):
+        if not (self.E > 0 and math.isfinite(self.E)):
+            raise ValueError(f"Material: E must be finite and > 0, got {self.E!r}")
+        if not (-1.0 < self.nu < 0.5):
+            raise ValueError(f"Material: nu must lie in (-1, 0.5), got {self.nu!r}")
+        if self.model not in _MODELS:
+            raise ValueError(f"Material: model must be one of {_MODELS}, got {self.model!r}")
+        if self.plane not in _PLANES:
+            raise ValueError(f"Material: plane must be one of {_PLANES}, got {self.plane!r}")
+        if not self.thickness > 0:
+            raise ValueError(f"Material: thickness must be > 0, got {self.thickness!r}")
+        if not self.density >= 0:
+            raise ValueError(f"Material: density must be >= 0, got {self.density!r}")
+
+    @property
+    def mu(self) -> float:
+        """Shear modulus (MPa)."""
+        return self.E / (2.0 * (1.0 + self.nu))
+
+    @property
+    def kappa(self) -> float:
+        """Bulk modulus (MPa)."""
+        return self.E / (3.0 * (1.0 - 2.0 * self.nu))
+
+    @property
+    def lam(self) -> float:
+        """First Lame constant (MPa) of the 3-D solid."""
+        return self.kappa - 2.0 * self.mu / 3.0
+
+
+def linear_energy_density(H, mu, lam, plane: str = "strain"):
+    """Small-strain energy ``mu eps:eps + lam/2 tr(eps)^2`` (MPa) of ``H`` ``[2, 2]``.
+
+    In plane stress ``lam`` is replaced by ``2 lam mu / (lam + 2 mu)`` (``sigma33 = 0``).
+    """
+    eps = 0.5 * (H + H.T)
+    lam_eff = lam if plane == "strain" else 2.0 * lam * mu / (lam + 2.0 * mu)
+    return mu * jnp.sum(eps * eps) + 0.5 * lam_eff * jnp.trace(eps) ** 2
+
+
+def _nh_3d(j2, i1_2d, f33, mu, kappa):
+    """Neo-Hookean density with in-plane ``det F = j2``, ``tr(F^T F) = i1_2d`` and stretch f33."""
+    j = j2 * f33
+    return 0.25 * kappa * (j * j - 1.0 - 2.0 * jnp.log(j)) + 0.5 * mu * (
+        j ** (-2.0 / 3.0) * (i1_2d + f33 * f33) - 3.0
+    )
+
+
+def neo_hookean_energy_density(H, mu, kappa, plane: str = "strain"):
+    """Compressible Neo-Hookean density (MPa) of ``H`` ``[2, 2]`` (see the module docstring).
+
+    Returns ``+inf`` where ``det(I + H) <= 0`` (an inverted point): a line search on the energy
+    rejects such states, and no NaN is produced (gradients there are zero, never NaN).
+    """
+    F = jnp.eye(2, dtype=H.dtype) + H
+    j2 = F[0, 0] * F[1, 1] - F[0, 1] * F[1, 0]
+    ok = j2 > 0
+    j2s = jnp.where(ok, j2, 1.0)
+    i1 = jnp.sum(F * F)
+    if plane == "strain":
+        w = _nh_3d(j2s, i1, 1.0, mu, kappa)
+    else:
+        # Solve dW/df33 = 0 for f33 in log form (f33 = exp(s) stays positive).
+        def dw(s):
+            f = jnp.exp(s)
+            j = j2s * f
+            # d/ds of W(j2, i1, e^s): chain rule through j = j2 e^s and f^2 = e^(2s).
+            vol = 0.5 * kappa * (j * j - 1.0)
+            iso = mu * (j ** (-2.0 / 3.0)) * (f * f - (i1 + f * f) / 3.0)
+            return vol + iso
+
+        def d2w(s):
+            f = jnp.exp(s)
+            j = j2s * f
+            jm = j ** (-2.0 / 3.0)
+            vol = kappa * j * j
+            iso = mu * jm * ((-2.0 / 3.0) * (f * f - (i1 + f * f) / 3.0) + (4.0 / 3.0) * f * f)
+            return vol + iso
+
+        # Small-strain guess: eps33 = -lam / (lam + 2 mu) tr(eps).
+        s = -jnp.log(j2s) * (1.0 - 6.0 * mu / (3.0 * kappa + 4.0 * mu))
+        for _ in range(_PLANE_STRESS_ITERS):
+            s = s - dw(s) / d2w(s)
+        w = _nh_3d(j2s, i1, jnp.exp(s), mu, kappa)
+    return jnp.where(ok, w, jnp.inf)

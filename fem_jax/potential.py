@@ -1,0 +1,99 @@
+"""The incremental potential: a sum of composable energy terms minimised by Newton.
+
+A *term* is a static object with
+
+* ``energy(u, data) -> scalar`` (N mm), a pure JAX function of the displacement ``u [n_dofs]``
+  (mm) and of the per-design ``data`` dict (each term reads only its own keys);
+* optionally ``element_hessians(u, data) -> [n_el, 8, 8]``, its Hessian in element form on the
+  structured mesh (terms without it, like the linear load term, have a zero Hessian; Newton
+  projects the summed element matrices to positive semi-definite where it needs to);
+* optionally ``max_step(u, du, data) -> scalar`` in (0, 1], the largest admissible step along
+  ``du`` (a step filter such as "no element inverts").
+
+:class:`IncrementalPotential` sums them; its gradient is ``jax.grad`` of the summed energy.
+Terms present are exactly the effects a scene asks for: a scene without inertia has no
+:class:`InertiaTerm`, so nothing of it is computed. Contact adds terms of the same shape.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+
+__all__ = ["IncrementalPotential", "LoadTerm", "InertiaTerm"]
+
+
+@dataclasses.dataclass(frozen=True)
+class LoadTerm:
+    """Dead load: ``-f . u`` with ``f = data["f_ext"]`` ``[n_dofs]`` (N)."""
+
+    def energy(self, u, data):
+        return -jnp.dot(data["f_ext"], u)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class InertiaTerm:
+    """Newmark inertia: ``|u - u_tilde|_M^2 / (2 beta dt^2)`` with a lumped mass.
+
+    Reads ``data["u_tilde"]`` ``[n_dofs]`` (mm, the Newmark predictor), ``data["mass"]``
+    ``[n_dofs]`` (t, lumped) and ``data["inertia_coef"]`` (``1 / (beta dt^2)``, 1/s^2). Its
+    stationarity with the other terms is ``M a_{n+1} + f_int(u_{n+1}) = f_ext``.
+
+    Attributes:
+      element_dofs: ``mesh.element_dofs`` ``[n_el, 8]``, to spread the diagonal Hessian over
+        element matrices (each element carries its share ``1 / n_el_at_node``).
+      share: ``[n_el, 8]`` the fraction of each DOF's mass given to each element's matrix.
+    """
+
+    element_dofs: jax.Array
+    share: jax.Array
+
+    @classmethod
+    def create(cls, mesh):
+        edofs = jnp.asarray(mesh.element_dofs)
+        count = jnp.zeros(mesh.n_dofs).at[edofs.reshape(-1)].add(1.0)
+        return cls(edofs, 1.0 / count[edofs])
+
+    def energy(self, u, data):
+        r = u - data["u_tilde"]
+        return 0.5 * data["inertia_coef"] * jnp.sum(data["mass"] * r * r)
+
+    def element_hessians(self, u, data):
+        diag = data["inertia_coef"] * data["mass"][self.element_dofs] * self.share.astype(u.dtype)
+        return jax.vmap(jnp.diag)(diag)
+
+
+@dataclasses.dataclass(frozen=True)
+class IncrementalPotential:
+    """Sum of terms (see the module docstring). Static: close over it in ``jit``."""
+
+    terms: tuple
+
+    def energy(self, u, data):
+        """Total energy (N mm)."""
+        return sum(t.energy(u, data) for t in self.terms)
+
+    def gradient(self, u, data):
+        """``d energy / du`` ``[n_dofs]`` (N)."""
+        return jax.grad(self.energy)(u, data)
+
+    def value_and_gradient(self, u, data):
+        return jax.value_and_grad(self.energy)(u, data)
+
+    def element_hessians(self, u, data):
+        """Summed element Hessians ``[n_el, 8, 8]`` (N/mm)."""
+        parts = [t.element_hessians(u, data) for t in self.terms
+                 if hasattr(t, "element_hessians")]
+        if not parts:
+            raise ValueError("IncrementalPotential: no term provides element_hessians")
+        return sum(parts)
+
+    def max_step(self, u, du, data):
+        """Largest admissible step in (0, 1] along ``du`` over all terms with a filter."""
+        alpha = jnp.ones((), u.dtype)
+        for t in self.terms:
+            if hasattr(t, "max_step"):
+                alpha = jnp.minimum(alpha, t.max_step(u, du, data))
+        return alpha

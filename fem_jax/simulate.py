@@ -1,0 +1,247 @@
+"""Load stepping: quasi-static and implicit Newmark (average acceleration), ``lax.scan`` over steps.
+
+Both are written as incremental potentials minimised by :func:`~fem_jax.newton.newton_solve`
+at each step ``n -> n + 1`` (time ``t_{n+1} = (n + 1) dt``)::
+
+    quasi-static:  E(u) = Psi(u) - f_{n+1} . u
+    Newmark:       E(u) = Psi(u) - f_{n+1} . u + |u - u_tilde|_M^2 / (2 beta dt^2),
+                   u_tilde = u_n + dt v_n + dt^2 (1/2 - beta) a_n,   beta = 1/4, gamma = 1/2,
+
+whose stationarity is ``M a_{n+1} + f_int(u_{n+1}) = f_{n+1}`` with
+``a_{n+1} = (u_{n+1} - u_tilde) / (beta dt^2)``, ``v_{n+1} = v_n + dt ((1 - gamma) a_n +
+gamma a_{n+1})`` (Kane, Marsden, Ortiz & West 2000). Displacement control: the DOFs in
+``scene.dirichlet`` follow ``dirichlet_path[n]`` (e.g. pads translated along a path, see
+:func:`pad_dirichlet`); nodes touching no material are held at zero.
+
+The scene is static configuration: which terms exist (inertia on/off, material model, loads)
+is decided when the simulator is built, so an effect a scene does not ask for is not computed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import lax
+
+from fem_jax.hyperelastic import ElasticTerm, VoidModel
+from fem_jax.materials import Material
+from fem_jax.mesh import StructuredMesh
+from fem_jax.newton import NewtonConfig, NewtonStatus, newton_solve
+from fem_jax.potential import IncrementalPotential, InertiaTerm, LoadTerm
+
+__all__ = ["Scene", "History", "make_simulator", "pad_dirichlet"]
+
+_BETA, _GAMMA = 0.25, 0.5
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Scene:
+    """Static description of a simulation (close over it; hashable by identity).
+
+    Attributes:
+      mesh: the structured background mesh.
+      dirichlet: bool ``[n_dofs]``, displacement-controlled DOFs (supports and pads).
+      pad_of_dof: int ``[n_dofs]``, pad index of each controlled DOF (``-1``: none); reactions
+        are summed per pad and component.
+      n_pads: number of pads (>= 1 when ``pad_of_dof`` uses them).
+      material, void: the solid and its density interpolation.
+      inertia: Newmark dynamics (True) or quasi-static stepping (False).
+      loads: whether a dead-load path ``f_ext`` is applied (False: no load term at all).
+      dt: step length (s); only the inertia term reads it.
+      newton: Newton options.
+      coords: optional mapped reference node coordinates ``[n_nodes, 2]`` (mm).
+      linear_solve: the Newton linear solver (default :func:`fem_jax.solvers.solve_spd`).
+    """
+
+    mesh: StructuredMesh
+    dirichlet: np.ndarray
+    pad_of_dof: np.ndarray
+    n_pads: int
+    material: Material = Material()
+    void: VoidModel = VoidModel()
+    inertia: bool = False
+    loads: bool = False
+    dt: float = 1.0
+    newton: NewtonConfig = NewtonConfig()
+    coords: np.ndarray | None = None
+    linear_solve: object = None
+
+    def __post_init__(self):
+        n = self.mesh.n_dofs
+        if np.shape(self.dirichlet) != (n,) or np.asarray(self.dirichlet).dtype != bool:
+            raise ValueError(f"Scene: dirichlet must be bool [{n}], got {np.shape(self.dirichlet)}")
+        pad = np.asarray(self.pad_of_dof)
+        if pad.shape != (n,) or pad.min() < -1 or pad.max() >= max(self.n_pads, 1):
+            raise ValueError(f"Scene: pad_of_dof must be int [{n}] in [-1, n_pads), got range "
+                             f"[{pad.min()}, {pad.max()}] for n_pads={self.n_pads}")
+        if np.any((pad >= 0) & ~np.asarray(self.dirichlet)):
+            raise ValueError("Scene: every pad DOF must be a dirichlet DOF")
+        if not self.dt > 0:
+            raise ValueError(f"Scene: dt must be > 0, got {self.dt!r}")
+        if self.inertia and not self.material.density > 0:
+            raise ValueError("Scene: inertia needs material.density > 0")
+
+
+def pad_dirichlet(mesh: StructuredMesh, pads, translations):
+    """Displacement control of rigid pads: node sets translated along paths.
+
+    Args:
+      mesh: the mesh.
+      pads: sequence of node-id arrays (one per pad; a support is a pad with a zero path).
+      translations: ``[n_steps, n_pads, 2]`` pad displacement (mm) at the end of each step.
+
+    Returns:
+      ``(dirichlet bool [n_dofs], pad_of_dof int [n_dofs], path float64 [n_steps, n_dofs])``.
+    """
+    tr = np.asarray(translations, dtype=np.float64)
+    if tr.ndim != 3 or tr.shape[1:] != (len(pads), 2):
+        raise ValueError(f"translations must be [n_steps, {len(pads)}, 2], got {tr.shape}")
+    dirichlet = np.zeros(mesh.n_dofs, bool)
+    pad_of_dof = np.full(mesh.n_dofs, -1, np.int32)
+    path = np.zeros((tr.shape[0], mesh.n_dofs))
+    for p, nodes in enumerate(pads):
+        nodes = np.asarray(nodes, dtype=np.int64)
+        if np.any(dirichlet[2 * nodes]):
+            raise ValueError(f"pad {p} shares nodes with an earlier pad")
+        for c in range(2):
+            dirichlet[2 * nodes + c] = True
+            pad_of_dof[2 * nodes + c] = p
+            path[:, 2 * nodes + c] = tr[:, p, c][:, None]
+    return dirichlet, pad_of_dof, path
+
+
+class History(NamedTuple):
+    """Result of one simulation (leading batch axis under ``vmap``).
+
+    Attributes:
+      u, v: displacement (mm) and velocity (mm/s) ``[n_dofs]`` after the last step.
+      reactions: ``[n_steps, n_pads, 2]`` force each pad applies to the body (N).
+      strain_energy, kinetic_energy: ``[n_steps]`` (N mm); kinetic is zero without inertia.
+      load_work: ``[n_steps]`` ``f_{n} . u_n`` (N mm), zero without loads.
+      pad_work: ``[n_steps]`` cumulative work of the pads on the body (N mm, trapezoid rule).
+      iterations, step_status: ``[n_steps]`` Newton iterations and :class:`NewtonStatus`.
+      status: int32, ``CONVERGED`` or the status of the first failed step (later steps are not
+        attempted and repeat the last accepted state).
+      failed_step: int32, index of that step or -1.
+    """
+
+    u: jax.Array
+    v: jax.Array
+    reactions: jax.Array
+    strain_energy: jax.Array
+    kinetic_energy: jax.Array
+    load_work: jax.Array
+    pad_work: jax.Array
+    iterations: jax.Array
+    step_status: jax.Array
+    status: jax.Array
+    failed_step: jax.Array
+
+
+def make_simulator(scene: Scene):
+    """Build ``simulate(densities, dirichlet_path, load_path=None, u0=None, v0=None)``.
+
+    ``densities`` ``[nely, nelx]`` in [0, 1]; ``dirichlet_path`` ``[n_steps, n_dofs]`` (mm,
+    read on ``scene.dirichlet``); ``load_path`` ``[n_steps, n_dofs]`` (N, required iff
+    ``scene.loads``); ``u0``, ``v0`` ``[n_dofs]`` initial state (default at rest). Returns a
+    :class:`History`. One design per call: ``jax.vmap`` it over designs (and ``jit``).
+    """
+    mesh = scene.mesh
+    elastic = ElasticTerm.create(mesh, scene.material, scene.void, scene.coords)
+    terms = [elastic]
+    if scene.loads:
+        terms.append(LoadTerm())
+    if scene.inertia:
+        terms.append(InertiaTerm.create(mesh))
+    potential = IncrementalPotential(tuple(terms))
+    solve = scene.linear_solve
+    if solve is None:
+        from fem_jax.solvers import solve_spd as solve
+    dirichlet = jnp.asarray(scene.dirichlet)
+    pad_of_dof = jnp.asarray(scene.pad_of_dof)
+    comp = jnp.arange(mesh.n_dofs) % 2
+    seg = jnp.where(pad_of_dof >= 0, 2 * pad_of_dof + comp, 2 * max(scene.n_pads, 1))
+    n_seg = 2 * max(scene.n_pads, 1) + 1
+
+    def simulate(densities, dirichlet_path, load_path=None, u0=None, v0=None):
+        n_steps = dirichlet_path.shape[0]
+        if dirichlet_path.shape != (n_steps, mesh.n_dofs):
+            raise ValueError(f"dirichlet_path must be [n_steps, {mesh.n_dofs}], got "
+                             f"{dirichlet_path.shape}")
+        if scene.loads != (load_path is not None):
+            raise ValueError(f"load_path must be given iff scene.loads (= {scene.loads})")
+        if load_path is not None and load_path.shape != dirichlet_path.shape:
+            raise ValueError(f"load_path must be {dirichlet_path.shape}, got {load_path.shape}")
+        dtype = jnp.result_type(densities)
+        if not jnp.issubdtype(dtype, jnp.inexact):
+            dtype = jnp.result_type(float)
+        u0 = jnp.zeros(mesh.n_dofs, dtype) if u0 is None else jnp.asarray(u0, dtype)
+        v0 = jnp.zeros(mesh.n_dofs, dtype) if v0 is None else jnp.asarray(v0, dtype)
+        base = {"densities": jnp.asarray(densities, dtype)}
+        fixed = dirichlet | ~elastic.active_dofs(base)
+        mass = elastic.lumped_mass(base, dtype) if scene.inertia else None
+
+        def step_data(f):
+            data = dict(base)
+            if scene.loads:
+                data["f_ext"] = f
+            return data
+
+        def reactions(g):
+            per_pad = jax.ops.segment_sum(g, seg, n_seg)[:-1]
+            return per_pad.reshape(max(scene.n_pads, 1), 2)[: scene.n_pads]
+
+        data0 = step_data(jnp.zeros(mesh.n_dofs, dtype))  # the initial state carries no load
+        if scene.inertia:
+            data0.update(u_tilde=u0, mass=mass, inertia_coef=jnp.zeros((), dtype))
+        g0 = jnp.where(dirichlet, potential.gradient(u0, data0), 0.0)
+        if scene.inertia:  # M a_0 = -f_int(u_0) on the free DOFs
+            a0 = jnp.where(fixed, 0.0, -g0 / jnp.where(mass > 0, mass, 1.0))
+        else:
+            a0 = jnp.zeros_like(u0)
+        converged = jnp.asarray(NewtonStatus.CONVERGED, jnp.int32)
+        carry0 = (u0, v0, a0, g0, jnp.zeros((), dtype), converged, jnp.asarray(-1, jnp.int32),
+                  jnp.asarray(0, jnp.int32))
+
+        def step(carry, xs):
+            u, v, a, g_prev, w_pad, status, failed, k = carry
+            target, f = xs
+            data = step_data(f)
+            force_scale = jnp.linalg.norm(f) if scene.loads else jnp.zeros((), dtype)
+            if scene.inertia:
+                coef = 1.0 / (_BETA * scene.dt ** 2)
+                u_tilde = u + scene.dt * v + scene.dt ** 2 * (0.5 - _BETA) * a
+                data.update(u_tilde=u_tilde, mass=mass, inertia_coef=jnp.asarray(coef, dtype))
+            target = jnp.where(dirichlet, target, 0.0)
+            alive = status == NewtonStatus.CONVERGED
+            res = newton_solve(potential, mesh, solve, data, u, fixed, target, scene.newton,
+                               force_scale=force_scale, skip=~alive)
+            ok = alive & (res.status == NewtonStatus.CONVERGED)
+            u_new = jnp.where(ok, res.u, u)
+            if scene.inertia:
+                a_new = jnp.where(fixed & ~dirichlet, 0.0, coef * (u_new - u_tilde))
+                v_new = v + scene.dt * ((1.0 - _GAMMA) * a + _GAMMA * a_new)
+                a_new, v_new = jnp.where(ok, a_new, a), jnp.where(ok, v_new, v)
+                kinetic = 0.5 * jnp.sum(mass * v_new * v_new)
+            else:
+                a_new, v_new, kinetic = a, v, jnp.zeros((), dtype)
+            g = jnp.where(ok, jnp.where(dirichlet, potential.gradient(u_new, data), 0.0), g_prev)
+            # Work of the controlled DOFs on the body, trapezoid rule in time.
+            w_pad = w_pad + 0.5 * jnp.sum(jnp.where(dirichlet, (g + g_prev) * (u_new - u), 0.0))
+            step_status = jnp.where(alive, res.status, status).astype(jnp.int32)
+            out = (reactions(g), elastic.energy(u_new, base), kinetic,
+                   jnp.dot(f, u_new) if scene.loads else jnp.zeros((), dtype), w_pad,
+                   res.iterations, step_status)
+            return (u_new, v_new, a_new, g, w_pad, step_status,
+                    jnp.where((failed < 0) & ~ok, k, failed), k + 1), out
+
+        loads = load_path if scene.loads else jnp.zeros((n_steps, 0), dtype)
+        carry, out = lax.scan(step, carry0, (jnp.asarray(dirichlet_path, dtype), loads))
+        u, v, _, _, _, status, failed, _ = carry
+        return History(u, v, *out, status, failed)
+
+    return simulate

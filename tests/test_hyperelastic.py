@@ -1,0 +1,145 @@
+"""Verification of the finite-strain elastic energy, Newton and quasi-static load stepping."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import scipy.optimize
+import scipy.sparse
+import scipy.sparse.linalg
+
+from fem_jax.hyperelastic import ElasticTerm
+from fem_jax.materials import Material, neo_hookean_energy_density
+from fem_jax.mesh import StructuredMesh
+from fem_jax.newton import NewtonConfig, NewtonStatus, newton_solve
+from fem_jax.potential import IncrementalPotential, LoadTerm
+from fem_jax.simulate import Scene, make_simulator, pad_dirichlet
+from fem_jax.solvers import solve_spd as SOLVE
+
+
+def cook_mesh(n):
+    mesh = StructuredMesh(n, n)
+    xi, eta = mesh.coords[:, 0], mesh.coords[:, 1]
+    return mesh, np.stack([48.0 * xi, 44.0 * xi + eta * (44.0 - 28.0 * xi)], axis=1)
+
+
+# Tip (48, 60) vertical displacement (mm) of two independent Q4 / 2x2-Gauss codes (issue text).
+COOK_REFERENCE = {8: 13.0694, 16: 13.5770}
+
+
+@pytest.mark.parametrize("n", [8, 16])
+def test_cook_membrane_matches_reference(n):
+    mesh, coords = cook_mesh(n)
+    mu, nu = 0.4225, 0.3
+    material = Material(E=2 * mu * (1 + nu), nu=nu, thickness=1.0)
+    right = mesh.edge_nodes("right")
+    f = np.zeros(mesh.n_dofs)
+    w = np.full(len(right), 1.0 / n)  # consistent nodal loads of a uniform 1 N edge traction
+    w[[0, -1]] *= 0.5
+    f[2 * right + 1] = w
+    n_steps = 2
+    dirichlet, pad, path = pad_dirichlet(mesh, [mesh.edge_nodes("left")], np.zeros((n_steps, 1, 2)))
+    scene = Scene(mesh, dirichlet, pad, 1, material, loads=True, coords=coords,
+                  newton=NewtonConfig(rtol=1e-10), linear_solve=SOLVE)
+    loads = np.linspace(0.5, 1.0, n_steps)[:, None] * f[None]
+    h = jax.jit(make_simulator(scene))(jnp.ones(mesh.shape), path, loads)
+    assert int(h.status) == NewtonStatus.CONVERGED
+    tip = float(h.u[2 * mesh.node_id(n, n) + 1])
+    assert abs(tip / COOK_REFERENCE[n] - 1.0) < 1e-4, tip
+    # Equilibrium: the clamp carries the whole 1 N; a convex stored energy stays below f . u.
+    np.testing.assert_allclose(h.reactions[-1, 0], [0.0, -1.0], atol=1e-8)
+    assert 0 < float(h.strain_energy[-1]) < float(h.load_work[-1])
+
+
+def top88_ke(E, nu):
+    """Plane-stress stiffness of a unit square Q4 element (Andreassen et al. 2011, top88)."""
+    k = np.array([1 / 2 - nu / 6, 1 / 8 + nu / 8, -1 / 4 - nu / 12, -1 / 8 + 3 * nu / 8,
+                  -1 / 4 + nu / 12, -1 / 8 - nu / 8, nu / 6, 1 / 8 - 3 * nu / 8])
+    idx = [[0, 1, 2, 3, 4, 5, 6, 7], [1, 0, 7, 6, 5, 4, 3, 2], [2, 7, 0, 5, 6, 3, 4, 1],
+           [3, 6, 5, 0, 7, 2, 1, 4], [4, 5, 6, 7, 0, 1, 2, 3], [5, 4, 3, 2, 1, 0, 7, 6],
+           [6, 3, 4, 1, 2, 7, 0, 5], [7, 2, 1, 4, 3, 6, 5, 0]]
+    return E / (1 - nu ** 2) * k[np.array(idx)]
+
+
+@pytest.mark.parametrize("plane", ["strain", "stress"])
+def test_small_strain_limit_matches_linear_solver(plane):
+    """A tiny load: Neo-Hookean Newton equals an independent scipy linear solve to 1e-6."""
+    mesh = StructuredMesh.unit_elements(6, 3)
+    E, nu = 1.5, 0.45
+    material = Material(E=E, nu=nu, plane=plane, thickness=1.0)
+    # top88's element is plane stress: plane strain is plane stress with E/(1-nu^2), nu/(1-nu).
+    e_ps, nu_ps = (E, nu) if plane == "stress" else (E / (1 - nu ** 2), nu / (1 - nu))
+    ke = top88_ke(e_ps, nu_ps)
+    ed = mesh.element_dofs
+    rows, cols = np.repeat(ed, 8, axis=1).ravel(), np.tile(ed, (1, 8)).ravel()
+    K = scipy.sparse.csr_matrix((np.tile(ke.ravel(), mesh.n_elements), (rows, cols)))
+    fixed = np.zeros(mesh.n_dofs, bool)
+    fixed[mesh.dofs(mesh.edge_nodes("left"))] = True
+    f = np.zeros(mesh.n_dofs)
+    f[mesh.dofs(mesh.edge_nodes("right"), "y")] = -1e-8
+    f[mesh.dofs(mesh.edge_nodes("right"), "x")] = 2e-8
+    free = ~fixed
+    u_lin = np.zeros(mesh.n_dofs)
+    u_lin[free] = scipy.sparse.linalg.spsolve(K[free][:, free].tocsc(), f[free])
+
+    term = ElasticTerm.create(mesh, material)
+    pot = IncrementalPotential((term, LoadTerm()))
+    data = {"densities": jnp.ones(mesh.shape), "f_ext": jnp.asarray(f)}
+    res = jax.jit(lambda d: newton_solve(pot, mesh, SOLVE, d, jnp.zeros(mesh.n_dofs),
+                                         jnp.asarray(fixed), jnp.zeros(mesh.n_dofs),
+                                         force_scale=np.linalg.norm(f)))(data)
+    assert int(res.status) == NewtonStatus.CONVERGED
+    rel = np.linalg.norm(np.asarray(res.u) - u_lin) / np.linalg.norm(u_lin)
+    assert rel < 1e-6, rel
+    # The element tangent at rest is exactly the linear stiffness (all element sizes: unit).
+    k0 = np.asarray(term.element_hessians(jnp.zeros(mesh.n_dofs), data))
+    np.testing.assert_allclose(k0[0], ke, rtol=1e-12, atol=1e-12 * np.abs(ke).max())
+
+
+def test_plane_stress_condensation_against_scipy():
+    """Plane-stress density equals min over F33 of the 3-D energy (scipy, independent)."""
+    mu, kappa = 0.5, 3.0
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        h = 0.4 * rng.standard_normal((2, 2))
+        f = np.eye(2) + h
+        j2, i1 = np.linalg.det(f), np.sum(f * f)
+
+        def w3(f33, j2=j2, i1=i1):
+            j = j2 * f33
+            return kappa / 4 * (j * j - 1 - 2 * np.log(j)) + mu / 2 * (
+                j ** (-2 / 3) * (i1 + f33 ** 2) - 3)
+
+        best = scipy.optimize.minimize_scalar(w3, bounds=(1e-3, 10), method="bounded",
+                                              options={"xatol": 1e-12})
+        w = float(neo_hookean_energy_density(jnp.asarray(h), mu, kappa, "stress"))
+        np.testing.assert_allclose(w, best.fun, rtol=1e-9)
+        # The plane-stress stress is d W / d H of the condensed energy: check by finite difference.
+        g = np.asarray(jax.grad(neo_hookean_energy_density)(jnp.asarray(h), mu, kappa, "stress"))
+        e = np.zeros((2, 2))
+        e[0, 1] = 1e-6
+        fd = (float(neo_hookean_energy_density(jnp.asarray(h + e), mu, kappa, "stress"))
+              - float(neo_hookean_energy_density(jnp.asarray(h - e), mu, kappa, "stress"))) / 2e-6
+        np.testing.assert_allclose(g[0, 1], fd, rtol=1e-6)
+
+
+@pytest.mark.parametrize("plane", ["strain", "stress"])
+def test_objectivity_rigid_rotation(plane):
+    """A rigid rotation of a stressed state leaves the energy unchanged; not so for linear."""
+    mesh = StructuredMesh(5, 4, 10.0, 8.0)
+    rho = jnp.asarray(np.random.default_rng(1).uniform(0.0, 1.0, mesh.shape))
+    data = {"densities": rho}
+    x = mesh.coords
+    u = 0.3 * np.random.default_rng(2).standard_normal(mesh.n_dofs)
+    c, s = np.cos(1.3), np.sin(1.3)
+    rot = np.array([[c, -s], [s, c]])
+    u_rot = ((x + u.reshape(-1, 2)) @ rot.T - x).reshape(-1)
+    solid = {"densities": jnp.ones(mesh.shape)}
+    nh = ElasticTerm.create(mesh, Material(plane=plane))
+    e0, e1 = float(nh.energy(jnp.asarray(u), solid)), float(nh.energy(jnp.asarray(u_rot), solid))
+    assert e0 > 0 and abs(e1 - e0) <= 1e-12 * e0
+    lin = ElasticTerm.create(mesh, Material(model="linear", plane=plane))
+    e_lin = float(lin.energy(jnp.asarray(u), solid))
+    assert float(lin.energy(jnp.asarray(u_rot), solid)) > 2 * e_lin
+    # Void blending keeps a linear part: objective only where gamma = 1 (solid elements).
+    assert np.isfinite(float(nh.energy(jnp.asarray(u_rot), data)))
