@@ -93,7 +93,7 @@ class VoidModel:
     """
 
     penal: float = 3.0
-    e_min: float = 1e-6
+    e_min: float = 1e-9
     eta: float = 0.01
     beta: float = 500.0
     node_threshold: float = 0.01

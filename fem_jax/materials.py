@@ -16,8 +16,8 @@ extruded parts 20 mm deep whose beams are only a few mm wide in the plane: the o
 dimension is much larger than the in-plane section, so out-of-plane strain is constrained
 (plane strain), unlike a thin sheet loaded in its plane (plane stress). ``plane="stress"``
 finds the stretch ``F33 > 0`` with ``dW/dF33 = 0`` by a few Newton iterations per quadrature
-point (unrolled, so autodiff differentiates the converged map: its gradient is the plane-stress
-stress and its Hessian includes the static condensation of ``F33``).
+point; its derivatives come from the implicit function theorem (a custom JVP), so the gradient
+is the plane-stress stress and the Hessian includes the static condensation of ``F33``.
 """
 
 from __future__ import annotations
@@ -25,6 +25,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import jax
 import jax.numpy as jnp
 
 __all__ = ["Material", "linear_energy_density", "neo_hookean_energy_density"]
@@ -102,6 +103,47 @@ def _nh_3d(j2, i1_2d, f33, mu, kappa):
     )
 
 
+def _dw_ds(s, j2, i1, mu, kappa):
+    """``d/ds`` of the 3-D density at ``F33 = exp(s)`` (chain rule through ``J = j2 e^s``)."""
+    f2 = jnp.exp(2.0 * s)
+    j = j2 * jnp.exp(s)
+    return 0.5 * kappa * (j * j - 1.0) + mu * j ** (-2.0 / 3.0) * (f2 - (i1 + f2) / 3.0)
+
+
+def _d2w_ds2(s, j2, i1, mu, kappa):
+    f2 = jnp.exp(2.0 * s)
+    j = j2 * jnp.exp(s)
+    jm = j ** (-2.0 / 3.0)
+    return kappa * j * j + mu * jm * ((-2.0 / 3.0) * (f2 - (i1 + f2) / 3.0) + (4.0 / 3.0) * f2)
+
+
+def _newton_log_f33(j2, i1, mu, kappa):
+    """Log out-of-plane stretch ``s`` with ``dW/ds = 0`` (plane stress), by Newton from the
+    small-strain guess ``eps33 = -lam / (lam + 2 mu) tr(eps)``."""
+    s0 = -jnp.log(j2) * (1.0 - 6.0 * mu / (3.0 * kappa + 4.0 * mu))
+
+    def body(_, s):
+        return s - _dw_ds(s, j2, i1, mu, kappa) / _d2w_ds2(s, j2, i1, mu, kappa)
+
+    return jax.lax.fori_loop(0, _PLANE_STRESS_ITERS, body, s0)
+
+
+@jax.custom_jvp
+def _log_f33(j2, i1, mu, kappa):
+    return _newton_log_f33(j2, i1, mu, kappa)
+
+
+@_log_f33.defjvp
+def _log_f33_jvp(primals, tangents):
+    """Implicit function theorem: ``ds = -(W_s,j2 dj2 + W_s,i1 di1) / W_ss``. Written with
+    ``_log_f33`` itself so that it can be differentiated again (Hessians)."""
+    j2, i1, mu, kappa = primals
+    dj2, di1, _, _ = tangents
+    s = _log_f33(j2, i1, mu, kappa)
+    _, w_sx = jax.jvp(lambda a, b: _dw_ds(s, a, b, mu, kappa), (j2, i1), (dj2, di1))
+    return s, -w_sx / _d2w_ds2(s, j2, i1, mu, kappa)
+
+
 def neo_hookean_energy_density(H, mu, kappa, plane: str = "strain"):
     """Compressible Neo-Hookean density (MPa) of ``H`` ``[2, 2]`` (see the module docstring).
 
@@ -116,26 +158,7 @@ def neo_hookean_energy_density(H, mu, kappa, plane: str = "strain"):
     if plane == "strain":
         w = _nh_3d(j2s, i1, 1.0, mu, kappa)
     else:
-        # Solve dW/df33 = 0 for f33 in log form (f33 = exp(s) stays positive).
-        def dw(s):
-            f = jnp.exp(s)
-            j = j2s * f
-            # d/ds of W(j2, i1, e^s): chain rule through j = j2 e^s and f^2 = e^(2s).
-            vol = 0.5 * kappa * (j * j - 1.0)
-            iso = mu * (j ** (-2.0 / 3.0)) * (f * f - (i1 + f * f) / 3.0)
-            return vol + iso
-
-        def d2w(s):
-            f = jnp.exp(s)
-            j = j2s * f
-            jm = j ** (-2.0 / 3.0)
-            vol = kappa * j * j
-            iso = mu * jm * ((-2.0 / 3.0) * (f * f - (i1 + f * f) / 3.0) + (4.0 / 3.0) * f * f)
-            return vol + iso
-
-        # Small-strain guess: eps33 = -lam / (lam + 2 mu) tr(eps).
-        s = -jnp.log(j2s) * (1.0 - 6.0 * mu / (3.0 * kappa + 4.0 * mu))
-        for _ in range(_PLANE_STRESS_ITERS):
-            s = s - dw(s) / d2w(s)
+        mu_, kappa_ = jnp.asarray(mu, H.dtype), jnp.asarray(kappa, H.dtype)
+        s = _log_f33(j2s, i1, mu_, kappa_)
         w = _nh_3d(j2s, i1, jnp.exp(s), mu, kappa)
     return jnp.where(ok, w, jnp.inf)

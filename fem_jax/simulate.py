@@ -55,6 +55,8 @@ class Scene:
       newton: Newton options.
       coords: optional mapped reference node coordinates ``[n_nodes, 2]`` (mm).
       linear_solve: the Newton linear solver (default :func:`fem_jax.solvers.solve_spd`).
+      record_dofs: int ``[n_rec]`` DOFs whose displacement is recorded after every step
+        (``History.u_record``); default none.
     """
 
     mesh: StructuredMesh
@@ -69,6 +71,7 @@ class Scene:
     newton: NewtonConfig = NewtonConfig()
     coords: np.ndarray | None = None
     linear_solve: object = None
+    record_dofs: np.ndarray | None = None
 
     def __post_init__(self):
         n = self.mesh.n_dofs
@@ -84,6 +87,10 @@ class Scene:
             raise ValueError(f"Scene: dt must be > 0, got {self.dt!r}")
         if self.inertia and not self.material.density > 0:
             raise ValueError("Scene: inertia needs material.density > 0")
+        rec = np.zeros(0, np.int64) if self.record_dofs is None else np.asarray(self.record_dofs)
+        if rec.ndim != 1 or (rec.size and (rec.min() < 0 or rec.max() >= n)):
+            raise ValueError(f"Scene: record_dofs must be 1-D DOF ids in [0, {n})")
+        object.__setattr__(self, "record_dofs", rec.astype(np.int64))
 
 
 def pad_dirichlet(mesh: StructuredMesh, pads, translations):
@@ -123,6 +130,7 @@ class History(NamedTuple):
       strain_energy, kinetic_energy: ``[n_steps]`` (N mm); kinetic is zero without inertia.
       load_work: ``[n_steps]`` ``f_{n} . u_n`` (N mm), zero without loads.
       pad_work: ``[n_steps]`` cumulative work of the pads on the body (N mm, trapezoid rule).
+      u_record: ``[n_steps, n_rec]`` displacement (mm) of ``scene.record_dofs`` after each step.
       iterations, step_status: ``[n_steps]`` Newton iterations and :class:`NewtonStatus`.
       status: int32, ``CONVERGED`` or the status of the first failed step (later steps are not
         attempted and repeat the last accepted state).
@@ -136,6 +144,7 @@ class History(NamedTuple):
     kinetic_energy: jax.Array
     load_work: jax.Array
     pad_work: jax.Array
+    u_record: jax.Array
     iterations: jax.Array
     step_status: jax.Array
     status: jax.Array
@@ -166,6 +175,7 @@ def make_simulator(scene: Scene):
     comp = jnp.arange(mesh.n_dofs) % 2
     seg = jnp.where(pad_of_dof >= 0, 2 * pad_of_dof + comp, 2 * max(scene.n_pads, 1))
     n_seg = 2 * max(scene.n_pads, 1) + 1
+    record = jnp.asarray(scene.record_dofs)
 
     def simulate(densities, dirichlet_path, load_path=None, u0=None, v0=None):
         n_steps = dirichlet_path.shape[0]
@@ -181,7 +191,23 @@ def make_simulator(scene: Scene):
             dtype = jnp.result_type(float)
         u0 = jnp.zeros(mesh.n_dofs, dtype) if u0 is None else jnp.asarray(u0, dtype)
         v0 = jnp.zeros(mesh.n_dofs, dtype) if v0 is None else jnp.asarray(v0, dtype)
-        base = {"densities": jnp.asarray(densities, dtype)}
+        densities = jnp.asarray(densities, dtype)
+        dirichlet_path = jnp.asarray(dirichlet_path, dtype)
+        if densities.shape != mesh.shape:
+            raise ValueError(f"densities must be {mesh.shape}, got {densities.shape}")
+        # Invalid designs (non-finite input, densities outside [0, 1]) are not simulated: they
+        # run on zeros, so nothing non-finite enters the kernel, and report INVALID_INPUT.
+        valid = (jnp.all(jnp.isfinite(densities)) & jnp.all((densities >= 0) & (densities <= 1))
+                 & jnp.all(jnp.isfinite(dirichlet_path)) & jnp.all(jnp.isfinite(u0))
+                 & jnp.all(jnp.isfinite(v0)))
+        if load_path is not None:
+            load_path = jnp.asarray(load_path, dtype)
+            valid = valid & jnp.all(jnp.isfinite(load_path))
+            load_path = jnp.where(valid, load_path, 0.0)
+        densities = jnp.where(valid, densities, 0.0)
+        dirichlet_path = jnp.where(valid, dirichlet_path, 0.0)
+        u0, v0 = jnp.where(valid, u0, 0.0), jnp.where(valid, v0, 0.0)
+        base = {"densities": densities}
         fixed = dirichlet | ~elastic.active_dofs(base)
         mass = elastic.lumped_mass(base, dtype) if scene.inertia else None
 
@@ -198,14 +224,15 @@ def make_simulator(scene: Scene):
         data0 = step_data(jnp.zeros(mesh.n_dofs, dtype))  # the initial state carries no load
         if scene.inertia:
             data0.update(u_tilde=u0, mass=mass, inertia_coef=jnp.zeros((), dtype))
-        g0 = jnp.where(dirichlet, potential.gradient(u0, data0), 0.0)
-        if scene.inertia:  # M a_0 = -f_int(u_0) on the free DOFs
-            a0 = jnp.where(fixed, 0.0, -g0 / jnp.where(mass > 0, mass, 1.0))
+        g_full = potential.gradient(u0, data0)
+        g0 = jnp.where(dirichlet, g_full, 0.0)
+        if scene.inertia:  # M a_0 = -f_int(u_0) on the free DOFs (no load at t = 0)
+            a0 = jnp.where(fixed, 0.0, -g_full / jnp.where(mass > 0, mass, 1.0))
         else:
             a0 = jnp.zeros_like(u0)
-        converged = jnp.asarray(NewtonStatus.CONVERGED, jnp.int32)
-        carry0 = (u0, v0, a0, g0, jnp.zeros((), dtype), converged, jnp.asarray(-1, jnp.int32),
-                  jnp.asarray(0, jnp.int32))
+        status0 = jnp.where(valid, NewtonStatus.CONVERGED, NewtonStatus.INVALID_INPUT)
+        carry0 = (u0, v0, a0, g0, jnp.zeros((), dtype), status0.astype(jnp.int32),
+                  jnp.where(valid, -1, 0).astype(jnp.int32), jnp.asarray(0, jnp.int32))
 
         def step(carry, xs):
             u, v, a, g_prev, w_pad, status, failed, k = carry
@@ -235,12 +262,12 @@ def make_simulator(scene: Scene):
             step_status = jnp.where(alive, res.status, status).astype(jnp.int32)
             out = (reactions(g), elastic.energy(u_new, base), kinetic,
                    jnp.dot(f, u_new) if scene.loads else jnp.zeros((), dtype), w_pad,
-                   res.iterations, step_status)
+                   u_new[record], res.iterations, step_status)
             return (u_new, v_new, a_new, g, w_pad, step_status,
                     jnp.where((failed < 0) & ~ok, k, failed), k + 1), out
 
         loads = load_path if scene.loads else jnp.zeros((n_steps, 0), dtype)
-        carry, out = lax.scan(step, carry0, (jnp.asarray(dirichlet_path, dtype), loads))
+        carry, out = lax.scan(step, carry0, (dirichlet_path, loads))
         u, v, _, _, _, status, failed, _ = carry
         return History(u, v, *out, status, failed)
 
