@@ -11,8 +11,11 @@ Each iteration, at displacement ``u`` (mm):
    DOFs and eliminated void nodes): while prescribed values are not yet reached, the step is a
    *predictor* that moves the boundary and the linearised response together.
 3. Step filter: ``alpha_max = E.max_step(u, d)`` (no solid element inverts: ``J > 0``).
-4. Backtracking line search on ``E`` from ``alpha_max`` (Armijo, halving; a round-off slack of
-   ``1e3 eps |E|`` lets converged iterates through). Predictor steps take ``alpha_max``.
+4. Line search on ``E`` from ``alpha_max``: the full step is taken if it satisfies Armijo, or
+   if ``E`` rose by at most ``sqrt(eps) |E|`` while the free gradient norm fell (close to the
+   solution the energy change of a Newton step is below the round-off of the energy, whose
+   O(1) terms cancel to O(strain^2), while the gradient is still accurate); otherwise
+   backtracking by halving until Armijo holds. Predictor steps take ``alpha_max``.
 5. Converged when prescribed values are reached and
    ``||g_free|| <= rtol * (||g_fixed|| + force_scale) + atol`` (the reactions ``g_fixed`` and
    the applied load set the force scale of the problem).
@@ -178,24 +181,42 @@ def newton_solve(potential, mesh, linear_solve, data, u0, fixed, u_target,
     )
 
     def line_search(u, e, g, d, alpha0, predictor):
-        """Backtracking from ``alpha0``; a predictor step takes ``alpha0`` if E is finite."""
+        """Step ``u -> u + alpha d``: returns ``(u_new, e_new, g_new, halvings, ok)``.
+
+        The first trial ``alpha0`` is accepted if it satisfies Armijo, or (round-off regime)
+        if ``E`` rose by at most ``sqrt(eps) |E|`` while the free gradient norm fell; a
+        predictor step is accepted if ``E`` is finite. Otherwise backtrack (Armijo, halving).
+        """
         slope = jnp.dot(g, d)
         slack = 1e3 * eps * jnp.abs(e)
 
+        def take(alpha):
+            return jnp.where(fixed & (alpha >= 1.0), u_target, u + alpha * d)
+
+        def armijo(alpha, e_new):
+            return e_new <= e + config.armijo * alpha * slope + slack  # False for NaN
+
+        u_a = take(alpha0)
+        e_a, g_a = potential.value_and_gradient(u_a, data)
+        finite = jnp.isfinite(e_a) & jnp.all(jnp.isfinite(g_a))
+        noise_ok = (e_a <= e + jnp.sqrt(eps) * jnp.abs(e)) & (
+            residual_norms(g_a)[0] < residual_norms(g)[0])
+        full_ok = finite & (predictor | armijo(alpha0, e_a) | noise_ok)
+
         def cond(c):
             alpha, k, e_new = c
-            ok = e_new <= e + config.armijo * alpha * slope + slack
-            return ~ok & (k < config.max_halvings) & ~predictor
+            return ~armijo(alpha, e_new) & (k < config.max_halvings) & ~full_ok & ~predictor
 
-        def body(c):
+        def halve(c):
             alpha, k, _ = c
             alpha = 0.5 * alpha
-            return alpha, k + 1, energy(u + alpha * d)
+            return alpha, k + 1, energy(take(alpha))
 
-        alpha, k, e_new = lax.while_loop(cond, body, (alpha0, 0, energy(u + alpha0 * d)))
-        ok = e_new <= e + config.armijo * alpha * slope + slack  # False for NaN
-        ok = jnp.where(predictor, jnp.isfinite(e_new) & (alpha > 0), ok)
-        return alpha, k, e_new, ok
+        alpha, k, e_new = lax.while_loop(cond, halve, (alpha0, 0, e_a))
+        u_new = take(alpha)
+        g_new = lax.cond(full_ok, lambda: g_a, lambda: potential.gradient(u_new, data))
+        ok = full_ok | (armijo(alpha, e_new) & jnp.all(jnp.isfinite(g_new)) & ~predictor)
+        return u_new, e_new, g_new, jnp.where(full_ok, 0, k), ok
 
     def body(s: _State) -> _State:
         gap = jnp.where(fixed, u_target - s.u, 0.0)
@@ -228,11 +249,7 @@ def newton_solve(potential, mesh, linear_solve, data, u0, fixed, u_target,
         n_proj = ((k_used >= 2) | (config.hessian == "projected")).astype(jnp.int32)
         alpha_max = potential.max_step(s.u, d, data)
 
-        alpha, k, e_new, step_ok = line_search(s.u, s.e, s.g, d, alpha_max, predictor)
-        u_new = s.u + alpha * d
-        u_new = jnp.where(fixed & (alpha >= 1.0), u_target, u_new)
-        g_new = potential.gradient(u_new, data)
-        step_ok = step_ok & jnp.all(jnp.isfinite(g_new))
+        u_new, e_new, g_new, k, step_ok = line_search(s.u, s.e, s.g, d, alpha_max, predictor)
         accept = lin_ok & step_ok
         it = s.it + 1
         status = jnp.where(
