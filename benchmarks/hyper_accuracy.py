@@ -179,6 +179,106 @@ def bench_solve(repeats):
               f"{t_warm:.3f} | {1e3 * t_lin:.1f} | {1e3 * t_sp:.1f} |", flush=True)
 
 
+def finger_densities(mesh, sub=4):
+    """A Fin-Ray-like finger on a 60 x 30 mm domain: two 2 mm beams from the left edge meeting
+    at the tip (59, 15), four 1.5 mm ribs; element densities = area fraction (``sub x sub``
+    samples per element), ``[nely, nelx]``."""
+    segs = [((1.0, 2.0), (59.0, 15.0), 1.0), ((1.0, 28.0), (59.0, 15.0), 1.0),
+            ((0.0, 2.0), (0.0, 28.0), 1.5)]
+    for x in (12.0, 24.0, 36.0, 48.0):
+        y_lo = 2.0 + 13.0 * (x - 1.0) / 58.0
+        segs.append(((x, y_lo), (x, 30.0 - y_lo), 0.75))
+    o = (np.arange(sub) + 0.5) / sub
+    gx = (np.arange(mesh.nelx)[:, None] + o[None]).reshape(-1) * mesh.hx
+    gy = (np.arange(mesh.nely)[:, None] + o[None]).reshape(-1) * mesh.hy
+    px, py = np.meshgrid(gx, gy)
+    inside = np.zeros(px.shape, bool)
+    for (ax, ay), (bx, by), r in segs:
+        dx, dy = bx - ax, by - ay
+        t = np.clip(((px - ax) * dx + (py - ay) * dy) / (dx * dx + dy * dy), 0.0, 1.0)
+        inside |= (px - ax - t * dx) ** 2 + (py - ay - t * dy) ** 2 <= r * r
+    return inside.reshape(mesh.nely, sub, mesh.nelx, sub).mean(axis=(1, 3))
+
+
+def finger_run(nelx, n_steps, rtol, dtype, stroke=6.0, batch=0):
+    """Finger pushed by a pad on its lower beam: returns (tip uy, pad force y, its, first, warm).
+
+    With ``batch > 0`` the simulation is vmapped over ``batch`` strokes in [0.9, 1.1] x stroke
+    and ``(None, None, its, first, warm)`` is returned."""
+    mesh = StructuredMesh(nelx, nelx // 2, 60.0, 30.0)
+    rho = finger_densities(mesh)
+    clamp = mesh.nodes_in_box(0.0, 1.5, 0.0, 30.0)
+    push = mesh.nodes_near((30.0, 8.9), 1.5)
+    push = push[~np.isin(push, clamp)]
+    s = np.linspace(0, 1, n_steps + 1)[1:]
+    tr = np.zeros((n_steps, 2, 2))
+    tr[:, 1, 1] = stroke * s
+    dirichlet, pad, path = pad_dirichlet(mesh, [clamp, push], tr)
+    tip = mesh.nearest_node((59.0, 15.0))
+    scene = Scene(mesh, dirichlet, pad, 2, Material(E=1.5, nu=0.45, thickness=20.0),
+                  newton=NewtonConfig(rtol=rtol, max_iters=60),
+                  record_dofs=np.array([2 * tip + 1]))
+    sim = make_simulator(scene)
+    rho_j = jnp.asarray(rho, dtype)
+    if batch:
+        paths = jnp.asarray(path[None] * np.linspace(0.9, 1.1, batch)[:, None, None], dtype)
+        h, t_first, t_warm = _timed(jax.jit(jax.vmap(sim, in_axes=(None, 0))), rho_j, paths)
+        return None, None, int(np.max(np.sum(h.iterations, axis=1))), t_first, t_warm
+    h, t_first, t_warm = _timed(jax.jit(sim), rho_j, jnp.asarray(path, dtype))
+    ok = int(h.status) == 0
+    return (float(h.u_record[-1, 0]) if ok else np.nan,
+            float(h.reactions[-1, 1, 1]) if ok else np.nan,
+            int(np.sum(h.iterations)), t_first, t_warm)
+
+
+def bench_finger(levels, ref_level, batch, plot):
+    print("\n## Fin-Ray-like finger, 6 mm push on the lower beam (E = 1.5 MPa, nu = 0.45, "
+          "20 mm deep, plane strain)\n")
+    ref = finger_run(ref_level, 40, 1e-10, jnp.float64)
+    print(f"reference: {ref_level}x{ref_level // 2} elements, 40 steps, rtol 1e-10: tip uy "
+          f"{ref[0]:.5f} mm, pad force {ref[1]:.5f} N, {ref[2]} Newton its, warm {ref[4]:.2f} s\n")
+    print("| mesh | steps | rtol | dtype | tip uy (mm) | err tip | pad force (N) | err force | "
+          "Newton its | compile+run (s) | warm (s) |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    mid = levels[len(levels) // 2]
+    runs = [(n, 20, 1e-8, jnp.float64) for n in levels]
+    runs += [(mid, 20, r, jnp.float64) for r in (1e-4, 1e-6)]
+    runs += [(mid, k, 1e-8, jnp.float64) for k in (5, 10)]
+    # float32: the gradient round-off floor is ~1e-4 to 1e-3 of the reactions (rtol 3e-4 stalls)
+    runs += [(n, 20, 1e-3, jnp.float32) for n in (levels[0], mid, levels[-1])]
+    rows = []
+    for n, k, r, dt in runs:
+        tip, force, its, t_first, t_warm = finger_run(n, k, r, dt)
+        e_tip, e_f = abs(tip / ref[0] - 1), abs(force / ref[1] - 1)
+        rows.append((n, k, r, dt, e_tip, e_f, t_warm))
+        print(f"| {n}x{n // 2} | {k} | {r:g} | {jnp.dtype(dt).name} | {tip:.5f} | {e_tip:.2e} | "
+              f"{force:.5f} | {e_f:.2e} | {its} | {t_first:.2f} | {t_warm:.3f} |", flush=True)
+    if batch:
+        n = levels[-1]
+        _, _, its1, _, t1 = finger_run(n, 20, 1e-8, jnp.float64)
+        _, _, its, t_first, t_warm = finger_run(n, 20, 1e-8, jnp.float64, batch=batch)
+        print(f"\nbatch of {batch} strokes at {n}x{n // 2}: warm {t_warm:.2f} s "
+              f"({t_warm / batch:.2f} s per design; single design {t1:.2f} s, {its1} its; "
+              f"slowest member {its} its), compile+run {t_first:.2f} s")
+    if plot:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, ax = plt.subplots(figsize=(6, 4))
+        for n, k, r, dt, _, e_f, t in rows:
+            ax.loglog(t, max(e_f, 1e-9), "o" if dt == jnp.float64 else "s")
+            ax.annotate(f"{n}x{n // 2} {k}st {r:g}{'' if dt == jnp.float64 else ' f32'}",
+                        (t, max(e_f, 1e-9)), fontsize=7)
+        ax.set_xlabel("warm wall time (s)")
+        ax.set_ylabel("relative error of the pad force")
+        ax.set_title("Finger under a 6 mm push: error against a converged reference")
+        fig.tight_layout()
+        fig.savefig(plot, dpi=120)
+        print(f"\nplot written to {plot}")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cook", default="8,16,32", help="Cook mesh sizes n (n x n)")
@@ -188,6 +288,10 @@ def main():
     ap.add_argument("--elastica-steps", type=int, default=10)
     ap.add_argument("--solve", action="store_true", help="100 x 50 Newton solve timing")
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--finger", default="", help="finger mesh levels nelx, e.g. 40,60,100")
+    ap.add_argument("--finger-ref", type=int, default=140, help="reference mesh nelx")
+    ap.add_argument("--batch", type=int, default=0, help="finger batch size at the finest level")
+    ap.add_argument("--plot", default="", help="PNG path for the finger error-vs-time plot")
     args = ap.parse_args()
     load = os.getloadavg()
     print(f"# hyper_accuracy  {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC"
@@ -200,6 +304,9 @@ def main():
         bench_elastica(sizes, args.elastica_steps)
     if args.solve:
         bench_solve(args.repeats)
+    if args.finger:
+        bench_finger([int(v) for v in args.finger.split(",")], args.finger_ref, args.batch,
+                     args.plot)
     print(f"\nload at end {os.getloadavg()[0]:.1f}")
 
 

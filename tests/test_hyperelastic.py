@@ -8,7 +8,7 @@ import scipy.optimize
 import scipy.sparse
 import scipy.sparse.linalg
 
-from fem_jax.hyperelastic import ElasticTerm
+from fem_jax.hyperelastic import ElasticTerm, project_psd
 from fem_jax.materials import Material, neo_hookean_energy_density
 from fem_jax.mesh import StructuredMesh
 from fem_jax.newton import NewtonConfig, NewtonStatus, newton_solve
@@ -143,3 +143,27 @@ def test_objectivity_rigid_rotation(plane):
     assert float(lin.energy(jnp.asarray(u_rot), solid)) > 2 * e_lin
     # Void blending keeps a linear part: objective only where gamma = 1 (solid elements).
     assert np.isfinite(float(nh.energy(jnp.asarray(u_rot), data)))
+
+
+def test_project_psd_and_step_filter():
+    """PSD projection clamps only negative eigenvalues; the step filter stops a step exactly
+    where the Jacobian reaches ``j_min_ratio`` of its current value."""
+    rng = np.random.default_rng(3)
+    a = rng.standard_normal((5, 8, 8))
+    sym = a + np.swapaxes(a, 1, 2)
+    proj = np.asarray(project_psd(jnp.asarray(sym)))
+    lam, vec = np.linalg.eigh(sym)
+    np.testing.assert_allclose(proj, np.einsum("eik,ek,ejk->eij", vec, np.maximum(lam, 0), vec),
+                               atol=1e-12)
+    spd = np.einsum("eij,ekj->eik", a, a)
+    np.testing.assert_allclose(np.asarray(project_psd(jnp.asarray(spd))), spd, atol=1e-12)
+
+    mesh = StructuredMesh(1, 1, 1.0, 1.0)
+    term = ElasticTerm.create(mesh, Material(thickness=1.0), j_min_ratio=0.1)
+    data = {"densities": jnp.ones(mesh.shape)}
+    du = np.zeros(mesh.n_dofs)
+    du[[5, 7]] = -3.0  # squash the top nodes down by 3 element heights: J = 1 - 3 alpha
+    alpha = float(term.max_step(jnp.zeros(mesh.n_dofs), jnp.asarray(du), data))
+    np.testing.assert_allclose(alpha, 0.9 / 3.0, rtol=1e-12)
+    assert np.isinf(float(term.energy(jnp.asarray(0.5 * du), data)))  # beyond: inverted
+    assert float(term.max_step(jnp.zeros(mesh.n_dofs), jnp.asarray(-du), data)) == 1.0

@@ -14,7 +14,7 @@ from fem_jax.potential import IncrementalPotential, LoadTerm
 from fem_jax.simulate import Scene, make_simulator, pad_dirichlet
 from fem_jax.solvers import solve_spd
 
-MESH = StructuredMesh.unit_elements(30, 16)  # 1 mm elements, 480 elements
+MESH = StructuredMesh.unit_elements(30, 20)  # 1 mm elements, 600 elements
 
 
 def _designs():
@@ -24,7 +24,7 @@ def _designs():
     out = {}
     out["solid"] = np.ones((ny, nx))
     beam = np.zeros((ny, nx))
-    beam[mid, :] = 1.0  # one element thick, 30 of 480 elements: 94% void
+    beam[mid, :] = 1.0  # one element thick, 30 of 600 elements: 95% void
     out["thin_beam"] = beam
     island = beam.copy()
     island[1:4, 10:14] = 1.0  # a block touching neither the beam nor a pad
@@ -181,6 +181,12 @@ def test_result_codes_per_design_under_vmap():
     scale = np.linalg.norm(g[np.asarray(fixed)]) + np.linalg.norm(f)  # reactions + load
     assert float(full.grad_norm[0]) <= 1e-8 * scale
     assert int(full.iterations[0]) < 30
+    # The projected (PSD) tangent reaches the same equilibrium, with more iterations.
+    proj = jax.jit(lambda: newton_solve(
+        pot, mesh, solve_spd, data, jnp.zeros(mesh.n_dofs), fixed, jnp.zeros(mesh.n_dofs),
+        NewtonConfig(hessian="projected", max_iters=200), force_scale=jnp.linalg.norm(f)))()
+    assert int(proj.status) == NewtonStatus.CONVERGED
+    np.testing.assert_allclose(proj.u, full.u[0], atol=1e-6 * float(jnp.abs(full.u[0]).max()))
 
 
 def test_line_search_failure_is_reported():
