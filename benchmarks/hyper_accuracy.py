@@ -266,11 +266,24 @@ def bench_finger(levels, ref_level, batch, plot):
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
 
-        fig, ax = plt.subplots(figsize=(6, 4))
-        for n, k, r, dt, _, e_f, t in rows:
-            ax.loglog(t, max(e_f, 1e-9), "o" if dt == jnp.float64 else "s")
-            ax.annotate(f"{n}x{n // 2} {k}st {r:g}{'' if dt == jnp.float64 else ' f32'}",
-                        (t, max(e_f, 1e-9)), fontsize=7)
+        fig, ax = plt.subplots(figsize=(6.5, 4.5))
+        groups = {"mesh (20 steps, rtol 1e-8)": [], "rtol (60x30)": [], "steps (60x30)": [],
+                  "float32 (rtol 1e-3)": []}
+        for i, (n, k, r, dt, _, e_f, t) in enumerate(rows):
+            key = ("float32 (rtol 1e-3)" if dt == jnp.float32 else "mesh (20 steps, rtol 1e-8)"
+                   if i < len(levels) else "rtol (60x30)" if k == 20 else "steps (60x30)")
+            label = (f"{n}x{n // 2}" if key.startswith(("mesh", "float32"))
+                     else f"{r:g}" if key.startswith("rtol") else f"{k} steps")
+            groups[key].append((t, max(e_f, 1e-9), label))
+        for (key, pts), marker in zip(groups.items(), "osD^", strict=True):
+            if not pts:
+                continue
+            ts, es, labels = zip(*pts, strict=True)
+            ax.loglog(ts, es, marker=marker, linestyle="-" if key.startswith("mesh") else "",
+                      label=key)
+            for t, e, lab in pts:
+                ax.annotate(lab, (t, e), textcoords="offset points", xytext=(4, 4), fontsize=7)
+        ax.legend(fontsize=8)
         ax.set_xlabel("warm wall time (s)")
         ax.set_ylabel("relative error of the pad force")
         ax.set_title("Finger under a 6 mm push: error against a converged reference")
