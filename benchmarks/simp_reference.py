@@ -60,7 +60,7 @@ def main(argv=None):
     ap.add_argument("--other-volfracs", default="0.2,0.3,0.5",
                     help="also optimise each problem at these V* (stored as <name>_v<V*>_...)")
     args = ap.parse_args(argv)
-    print(f"# {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC, "
+    print(f"# {datetime.datetime.now(datetime.UTC):%Y-%m-%d %H:%M} UTC, "
           f"load {os.getloadavg()[0]:.1f}")
     if not args.skip_checks:
         print(f"{'check':<36} {'iters':>5} {'ours':>10} {'published':>10} {'rel. diff':>9}")

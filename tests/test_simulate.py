@@ -30,7 +30,7 @@ def _tip_load(mesh, total):
 def test_elastica_large_deflection_cantilever():
     """L/h = 50 plane-stress cantilever, 400 x 8 Q4: tip deflection within 1% of the elastica
     at alpha = 1, 2, 5, 10 (measured -0.62%, -0.42%, -0.15%, -0.03%: the Q4 error falls 4x
-    per mesh halving, see docs/hyperelastic.md; L/h = 50 makes extensibility ~1e-4)."""
+    per mesh halving, see docs/accuracy.md; L/h = 50 makes extensibility ~1e-4)."""
     L, h, E = 50.0, 1.0, 1.0
     mesh = StructuredMesh(400, 8, L, h)
     alphas = np.array(sorted(ELASTICA))

@@ -13,7 +13,7 @@
 
 Usage::
 
-    PYTHONPATH=. python benchmarks/hyper_accuracy.py --cook 8,16,32,64 \
+    PYTHONPATH=. python benchmarks/accuracy_vs_time.py --cook 8,16,32,64 \
         --elastica 100x2,200x4,400x8,800x16 --solve
 
 OpenBLAS threads are pinned to 1 unless OPENBLAS_NUM_THREADS is set (small dense LAPACK
@@ -307,7 +307,7 @@ def main():
     ap.add_argument("--plot", default="", help="PNG path for the finger error-vs-time plot")
     args = ap.parse_args()
     load = os.getloadavg()
-    print(f"# hyper_accuracy  {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC"
+    print(f"# accuracy_vs_time  {datetime.datetime.now(datetime.UTC):%Y-%m-%d %H:%M} UTC"
           f"  {platform.processor() or platform.machine()}  {os.cpu_count()} cores  "
           f"load {load[0]:.1f}  jax {jax.__version__} {jax.default_backend()}")
     if args.cook:
