@@ -15,7 +15,9 @@ truncation). Errors in the input give one line on stderr and a non-zero exit.
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import NamedTuple
@@ -165,12 +167,41 @@ def _prepare_folder(out: Path, resume: bool) -> None:
     out.mkdir(parents=True, exist_ok=True)
 
 
+class _Interrupt:
+    """Ctrl-C (SIGINT) sets a flag that the generation loop checks, so the run stops between
+    generations with a consistent state; a second Ctrl-C aborts at once."""
+
+    def __init__(self):
+        self.requested = False
+        self._previous = None
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            self._previous = signal.signal(signal.SIGINT, self._handle)
+        return self
+
+    def _handle(self, signum, frame):
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+
+    def __exit__(self, *exc):
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
+
+
 def run(config, out: Path, *, resume: bool = False, stop_after: int | None = None) -> Path:
     """Run (or resume) the job described by ``config`` into ``out``; returns ``out``.
 
     ``stop_after`` ends the run after that many generations in total (for tests), as an
-    interruption would.
+    interruption would. On Ctrl-C the state of the last finished generation is checkpointed and
+    logged, and ``KeyboardInterrupt`` is raised.
     """
+    with _Interrupt() as interrupt:
+        return _run(config, out, resume, stop_after, interrupt)
+
+
+def _run(config, out, resume, stop_after, interrupt) -> Path:
     _prepare_folder(out, resume)
     task = make_task(config)
     engine = build_engine(config, task)
@@ -201,25 +232,24 @@ def run(config, out: Path, *, resume: bool = False, stop_after: int | None = Non
     if not resume:
         checkpoints.save(state, 0)
         log(state)
-    try:
-        while int(state.generation) < total:
-            state = step(state)
-            gen = int(state.generation)
-            front = np.asarray(front_mask(state))
-            hv = hypervolume(state.objectives, ref, state.constraints)
-            progress.update(gen, int(state.n_evals), int(front.sum()), hv)
-            if gen % config.run.log_every == 0 or gen == total:
-                log(state)
-            if gen % config.run.checkpoint_every == 0 or gen == total:
-                checkpoints.save(state, gen)
-    except KeyboardInterrupt:
+    while int(state.generation) < total and not interrupt.requested:
+        state = step(state)
+        gen = int(state.generation)
+        front = np.asarray(front_mask(state))
+        hv = hypervolume(state.objectives, ref, state.constraints)
+        progress.update(gen, int(state.n_evals), int(front.sum()), hv)
+        if gen % config.run.log_every == 0 or gen == total:
+            log(state)
+        if gen % config.run.checkpoint_every == 0 or gen == total:
+            checkpoints.save(state, gen)
+    if interrupt.requested:
         progress.close()
         checkpoints.save(state, int(state.generation))
         log(state)
         checkpoints.close()
         print(f"interrupted: state of generation {int(state.generation)} saved in {out}; "
               "continue with --resume", file=sys.stderr)
-        raise
+        raise KeyboardInterrupt
     progress.close()
     checkpoints.close()
     if int(state.generation) >= config.budget.generations:

@@ -1,4 +1,5 @@
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -67,24 +68,40 @@ def test_five_plus_resume_plus_five_is_bit_identical(straight, tmp_path):
     np.testing.assert_array_equal(a["front"]["densities"], b["front"]["densities"])
 
 
-def test_interrupt_saves_and_exits_cleanly(tmp_path):
-    out = tmp_path / "run"
-    code = (
-        "import sys, signal, threading, os\n"
-        "from pdns_jax.run import main\n"
-        "threading.Timer(float(sys.argv[1]), lambda: os.kill(os.getpid(), signal.SIGINT)).start()\n"
-        "sys.exit(main(sys.argv[2:]))\n"
-    )
+def start_long_run(out):
     args = ["--config", str(ROOT / "configs/demo.toml"), "--out", str(out)]
     long_run = ["budget.generations=100000", "run.checkpoint_every=1000"]
     args += [f"--set={s}" for s in TINY + long_run]
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    proc = subprocess.run([sys.executable, "-c", code, "25", *args], env=env,
-                          capture_output=True, text=True, timeout=600)
-    assert proc.returncode == 130, proc.stderr[-2000:]
-    assert "interrupted" in proc.stderr
+    return subprocess.Popen([sys.executable, "-m", "pdns_jax.run", *args], env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+
+
+def wait_for_generations(out, proc, count, timeout=300):
+    deadline = time.time() + timeout
+    while time.time() < deadline and proc.poll() is None:
+        time.sleep(0.5)
+        try:
+            if len(load(out)["generations"]) >= count:
+                return
+        except (FileNotFoundError, OSError, KeyError):
+            pass
+    raise AssertionError(f"the run did not log {count} generations in {timeout} s")
+
+
+def test_interrupt_saves_and_exits_cleanly(tmp_path):
+    out = tmp_path / "run"
+    proc = start_long_run(out)
+    try:
+        wait_for_generations(out, proc, 3)
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=300)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130, err[-2000:]
+    assert "interrupted" in err
     step, res = final_state(out)
-    assert step is not None and step > 0
+    assert step is not None and step >= 2
     assert res["generations"][-1]["generation"] == step
     with h5py.File(out / "results.h5") as f:  # a complete, readable file
         assert "generations" in f
@@ -148,17 +165,9 @@ def test_two_devices_give_the_single_device_result(straight, tmp_path):
 
 def test_killed_run_leaves_a_readable_results_file(tmp_path):
     out = tmp_path / "run"
-    args = ["--config", str(ROOT / "configs/demo.toml"), "--out", str(out)]
-    args += [f"--set={s}" for s in TINY + ["budget.generations=100000"]]
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    proc = subprocess.Popen([sys.executable, "-m", "pdns_jax.run", *args], env=env,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = start_long_run(out)
     try:
-        deadline = time.time() + 300
-        while time.time() < deadline:  # wait until a few generations are logged
-            time.sleep(1.0)
-            if (out / "results.h5").exists() and len(load(out)["generations"]) >= 3:
-                break
+        wait_for_generations(out, proc, 3)
         time.sleep(1.5)
     finally:
         proc.kill()  # SIGKILL: no handler runs
