@@ -1,0 +1,50 @@
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from pdns_jax.config import ConfigError, load
+from pdns_jax.genotype import Population
+from pdns_jax.tasks import boundary_points, make_task
+
+
+@pytest.mark.parametrize(
+    "name, expected",
+    [
+        ("mbb", [(0.0, 8.0), (24.0, 0.0)]),  # load at the top-left corner, roller bottom-right
+        ("inverter", [(0.0, 8.0), (24.0, 8.0), (0.0, 0.5)]),  # input, output, clamped pair
+        ("gripper", [(0.0, 0.0), (24.0, 1.0), (0.0, 7.0)]),  # input, jaw tip, clamp (y 6..8)
+    ],
+)
+def test_boundary_nodes_sit_on_loads_and_supports(name, expected):
+    task = make_task(load(f"configs/{name}.toml", ["task.nelx=24", "task.nely=8",
+                                                   "genotype.n_init=8"]))
+    np.testing.assert_allclose(boundary_points(task.problem), expected)
+    np.testing.assert_allclose(task.space.to_physical(task.space.fixed_array()[:, :2]), expected)
+
+
+def test_linked_and_unlinked_designs():
+    task = make_task(load("configs/mbb.toml", ["task.nelx=24", "task.nely=8",
+                                               "genotype.n_max=6", "genotype.n_init=2",
+                                               "genotype.d_max=1.0"]))
+    fixed = task.space.fixed_array()
+    nodes = np.zeros((2, 6, 4))
+    nodes[:, :2] = fixed
+    nodes[:, :, 2] = 0.0
+    nodes[:, :, 3] = 0.5
+    # design 0: a chain from the load node down to the roller; design 1: only the load node
+    # and a node next to it, too far from the roller (d_max small for that pair via w_d)
+    nodes[0, 2, :2] = (0.5, 0.5)
+    alive = np.array([[1, 1, 1, 0, 0, 0], [1, 1, 0, 0, 0, 0]], bool)
+    nodes[1, :2, 2] = 1.0  # w_d = 1 on both fixed nodes: W >= 1, no edge
+    ev = jax.jit(task.evaluate)(Population(jnp.asarray(nodes), jnp.asarray(alive)))
+    assert ev.objectives.shape == (2, 1) and ev.descriptors.shape == (2, 10)
+    assert float(ev.constraints[1]) == 1.0  # not linked: infeasible
+    assert float(ev.constraints[0]) < 1.0 and float(ev.objectives[0, 0]) < float(
+        ev.objectives[1, 0])
+    assert np.isfinite(np.asarray(ev.objectives)).all() and (np.asarray(ev.overflow) == 0).all()
+
+
+def test_too_many_initial_nodes_names_the_key():
+    with pytest.raises(ConfigError, match="genotype.n_init"):
+        make_task(load("configs/inverter.toml", ["genotype.n_max=8", "genotype.n_init=6"]))
