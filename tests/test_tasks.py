@@ -32,11 +32,11 @@ def test_linked_and_unlinked_designs():
     nodes[:, :2] = fixed
     nodes[:, :, 2] = 0.0
     nodes[:, :, 3] = 0.5
-    # design 0: a chain from the load node down to the roller; design 1: only the load node
-    # and a node next to it, too far from the roller (d_max small for that pair via w_d)
+    # design 0: load node - middle node - roller (d_max = 1 links them); design 1: the two
+    # boundary nodes alone, with w_d = 1 so that W >= 1 and no edge forms
     nodes[0, 2, :2] = (0.5, 0.5)
     alive = np.array([[1, 1, 1, 0, 0, 0], [1, 1, 0, 0, 0, 0]], bool)
-    nodes[1, :2, 2] = 1.0  # w_d = 1 on both fixed nodes: W >= 1, no edge
+    nodes[1, :2, 2] = 1.0
     ev = jax.jit(task.evaluate)(Population(jnp.asarray(nodes), jnp.asarray(alive)))
     assert ev.objectives.shape == (2, 1) and ev.descriptors.shape == (2, 10)
     assert float(ev.constraints[1]) == 1.0  # not linked: infeasible
