@@ -141,21 +141,17 @@ class PDNS:
         f, d, g = _unpack(evaluate(genotypes), n)
         return self.init_evaluated(key, genotypes, f, d, g)
 
+    def _truncate(self, f, d, g):
+        """Survivor indices ``[pop_size]`` and competition fitness of all rows."""
+        return truncate(f, d, g, self.pop_size, k=self.k, k_tiebreak=self.k_tiebreak,
+                        keep_extremes=self.keep_extremes, tiebreak_space=self.tiebreak_space,
+                        epsilon=self.epsilon)
+
     def init_evaluated(self, key, genotypes, objectives, descriptors, constraints=None):
         """:meth:`init` from genotypes that are already evaluated (the first truncation only)."""
         n = _size(genotypes)
         f, d, g = _unpack((objectives, descriptors, constraints), n)
-        kept, fitness = truncate(
-            f,
-            d,
-            g,
-            self.pop_size,
-            k=self.k,
-            k_tiebreak=self.k_tiebreak,
-            keep_extremes=self.keep_extremes,
-            tiebreak_space=self.tiebreak_space,
-            epsilon=self.epsilon,
-        )
+        kept, fitness = self._truncate(f, d, g)
         return EngineState(
             genotypes=jax.tree_util.tree_map(lambda t: t[kept], genotypes),
             objectives=f[kept],
@@ -188,17 +184,7 @@ class PDNS:
         cat = lambda a, b: jnp.concatenate([a, b.astype(a.dtype)])  # noqa: E731
         geno = jax.tree_util.tree_map(cat, state.genotypes, offspring)
         f, d, g = cat(state.objectives, f), cat(state.descriptors, d), cat(state.constraints, g)
-        kept, fitness = truncate(
-            f,
-            d,
-            g,
-            self.pop_size,
-            k=self.k,
-            k_tiebreak=self.k_tiebreak,
-            keep_extremes=self.keep_extremes,
-            tiebreak_space=self.tiebreak_space,
-            epsilon=self.epsilon,
-        )
+        kept, fitness = self._truncate(f, d, g)
         return state._replace(
             genotypes=jax.tree_util.tree_map(lambda t: t[kept], geno),
             objectives=f[kept],

@@ -226,8 +226,14 @@ def densities(graph: Graph, rasteriser: Rasteriser) -> jax.Array:
     Row 0 is the bottom row of the mesh (see ``fem_jax.mesh``). Differentiable with respect to
     node positions and thicknesses (through ``graph.positions`` and ``graph.thickness``).
     """
+    return rasterise(graph, rasteriser)[0]
+
+
+def rasterise(graph: Graph, rasteriser: Rasteriser):
+    """``(densities [nely, nelx], overflow)`` of one design from a single work list (see
+    ``densities`` and ``edge_overflow``)."""
     mesh, s, t = rasteriser.mesh, rasteriser.subsamples, rasteriser.tile
-    (starts, ends, radii), tile_id, beam_id, in_use, _, _ = _work_list(graph, rasteriser)
+    (starts, ends, radii), tile_id, beam_id, in_use, overflow, _ = _work_list(graph, rasteriser)
     points = jnp.asarray(rasteriser._points, dtype=starts.dtype)
     hx, hy = mesh.hx / s, mesh.hy / s
 
@@ -244,7 +250,7 @@ def densities(graph: Graph, rasteriser: Rasteriser) -> jax.Array:
     nty, ntx = rasteriser._tile_grid
     grid = cover.reshape(nty, ntx, t, t).transpose(0, 2, 1, 3).reshape(nty * t, ntx * t)
     rho = grid[: mesh.nely, : mesh.nelx]
-    return rho * jnp.asarray(rasteriser.admissible, dtype=rho.dtype)
+    return rho * jnp.asarray(rasteriser.admissible, dtype=rho.dtype), overflow
 
 
 def volume_fraction(rho: jax.Array) -> jax.Array:

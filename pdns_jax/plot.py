@@ -134,6 +134,7 @@ def plot_run(run_dir, *, gallery_size: int = 6, seed: int = 0) -> list:
     objective); ``gallery.png``: the best front design and a random sample of the others as
     topology phenotypes.
     """
+    import tomllib
     from pathlib import Path
 
     from pdns_jax import config as config_lib
@@ -146,7 +147,7 @@ def plot_run(run_dir, *, gallery_size: int = 6, seed: int = 0) -> list:
     gens = res["generations"]
     if not gens:
         raise ValueError(f"{run_dir}: no generation logged yet")
-    config = config_lib.from_dict(__import__("tomllib").loads(str(res["attrs"]["config"])))
+    config = config_lib.from_dict(tomllib.loads(str(res["attrs"]["config"])))
     task = make_task(config)
     ref = np.asarray(res["attrs"]["hv_reference"])
     out = run_dir / "plots"

@@ -76,10 +76,12 @@ def evaluator(task: StructuralTask):
     return evaluate
 
 
-def initial_state(config, task, engine, evaluate) -> EngineState:
+def initial_state(config, task, engine, evaluate, *, shape_only: bool = False) -> EngineState:
+    """The evaluated, truncated initial population; with ``shape_only`` only its shapes and
+    dtypes (``jax.ShapeDtypeStruct`` leaves, nothing evaluated: a template to restore into)."""
     key = jax.random.key(config.run.seed)
     k_pop, k_run = jax.random.split(key)
-    n = max(config.algorithm.pop_size, 1)
+    n = config.algorithm.pop_size
     pop = random_population(k_pop, task.space, n, config.genotype.n_init)
     zeros = jnp.zeros(n, jnp.int32)
 
@@ -89,7 +91,7 @@ def initial_state(config, task, engine, evaluate) -> EngineState:
         return engine.init_evaluated(k_run, tracked, ev.objectives, ev.descriptors,
                                      ev.constraints)
 
-    return init(pop)
+    return jax.eval_shape(init, pop) if shape_only else init(pop)
 
 
 def generation_fn(engine: PDNS, evaluate):
@@ -131,19 +133,23 @@ def reference_point(objectives, constraints) -> np.ndarray:
 
 
 class Progress:
-    """A one-line progress bar on stderr: generation, evaluations/s, front size, hypervolume."""
+    """A one-line progress bar on stderr: generation, evaluations/s, front size, hypervolume
+    (computed on the host only while the bar is shown)."""
 
-    def __init__(self, total: int, enabled: bool):
-        self.total, self.enabled = total, enabled
+    def __init__(self, total: int, enabled: bool, reference: np.ndarray):
+        self.total, self.enabled, self.reference = total, enabled, reference
         self.start = time.perf_counter()
         self.evals0 = None
 
-    def update(self, generation: int, n_evals: int, n_front: int, hv: float) -> None:
+    def update(self, state: EngineState) -> None:
         if not self.enabled:
             return
+        generation, n_evals = int(state.generation), int(state.n_evals)
         if self.evals0 is None:
             self.evals0, self.start = n_evals, time.perf_counter()
         rate = (n_evals - self.evals0) / max(time.perf_counter() - self.start, 1e-9)
+        n_front = int(np.asarray(front_mask(state)).sum())
+        hv = hypervolume(state.objectives, self.reference, state.constraints)
         width = 24
         done = int(width * generation / max(self.total, 1))
         bar = "#" * done + "-" * (width - done)
@@ -198,36 +204,39 @@ def run(config, out: Path, *, resume: bool = False, stop_after: int | None = Non
     logged, and ``KeyboardInterrupt`` is raised.
     """
     with _Interrupt() as interrupt:
-        return _run(config, out, resume, stop_after, interrupt)
+        _prepare_folder(out, resume)
+        task = make_task(config)
+        if not resume:
+            (out / "config.toml").write_text(config.to_toml(), encoding="utf-8")
+        checkpoints = Checkpointer(out / "checkpoints")
+        try:
+            return _run(config, task, out, resume, stop_after, interrupt, checkpoints)
+        finally:  # also on errors: an open manager leaves orbax's event loop behind
+            checkpoints.close()
 
 
-def _run(config, out, resume, stop_after, interrupt) -> Path:
-    _prepare_folder(out, resume)
-    task = make_task(config)
+def _run(config, task, out, resume, stop_after, interrupt, checkpoints) -> Path:
     engine = build_engine(config, task)
     evaluate = evaluator(task)
-    if not resume:
-        (out / "config.toml").write_text(config.to_toml(), encoding="utf-8")
-    checkpoints = Checkpointer(out / "checkpoints")
     writer = ResultsWriter(out / "results.h5", config_toml=config.to_toml(),
                            version=pdns_jax.__version__, task=task.name,
                            n_objectives=task.n_objectives)
-    state = initial_state(config, task, engine, evaluate)
     if resume:
-        state = checkpoints.restore(state)
+        state = checkpoints.restore(initial_state(config, task, engine, evaluate,
+                                                  shape_only=True))
         writer.drop_after(int(state.generation))
-    ref = reference_point(state.objectives, state.constraints) if not resume else \
-        np.asarray(load(out)["attrs"]["hv_reference"])
-    writer.set_attrs(hv_reference=ref)
+        ref = np.asarray(load(out)["attrs"]["hv_reference"])
+    else:
+        state = initial_state(config, task, engine, evaluate)
+        ref = reference_point(state.objectives, state.constraints)
+        writer.set_attrs(hv_reference=ref)
     step = generation_fn(engine, evaluate)
     total = config.budget.generations if stop_after is None else min(stop_after,
                                                                      config.budget.generations)
-    progress = Progress(config.budget.generations, config.run.progress)
+    progress = Progress(config.budget.generations, config.run.progress, ref)
 
     def log(state):
-        rec = record(state)
-        writer.append_generation(int(state.generation), int(state.n_evals), rec)
-        return rec
+        writer.append_generation(int(state.generation), int(state.n_evals), record(state))
 
     if not resume:
         checkpoints.save(state, 0)
@@ -235,9 +244,7 @@ def _run(config, out, resume, stop_after, interrupt) -> Path:
     while int(state.generation) < total and not interrupt.requested:
         state = step(state)
         gen = int(state.generation)
-        front = np.asarray(front_mask(state))
-        hv = hypervolume(state.objectives, ref, state.constraints)
-        progress.update(gen, int(state.n_evals), int(front.sum()), hv)
+        progress.update(state)
         if gen % config.run.log_every == 0 or gen == total:
             log(state)
         if gen % config.run.checkpoint_every == 0 or gen == total:
@@ -246,12 +253,10 @@ def _run(config, out, resume, stop_after, interrupt) -> Path:
         progress.close()
         checkpoints.save(state, int(state.generation))
         log(state)
-        checkpoints.close()
         print(f"interrupted: state of generation {int(state.generation)} saved in {out}; "
               "continue with --resume", file=sys.stderr)
         raise KeyboardInterrupt
     progress.close()
-    checkpoints.close()
     if int(state.generation) >= config.budget.generations:
         finish(task, state, writer, out)
     return out

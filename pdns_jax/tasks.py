@@ -26,7 +26,7 @@ from fem_jax.problems import Problem
 from pdns_jax.descriptors import DEFAULT_DESCRIPTOR, DescriptorInput, check_names, descriptor
 from pdns_jax.genotype import DesignSpace, Population
 from pdns_jax.graph import decode_graph, reachable
-from pdns_jax.phenotype import Rasteriser, densities, edge_overflow
+from pdns_jax.phenotype import Rasteriser, densities, rasterise
 
 _FACTORIES = {
     "mbb": problems.mbb_beam,
@@ -96,7 +96,11 @@ class StructuralTask:
         ``fem_batch`` designs at a time (``lax.map``; one at a time is fastest on a CPU, the
         whole batch on a GPU or when the batch is sharded over devices).
         """
-        graphs, rho = jax.vmap(self.design)(population.nodes, population.alive)
+        def decode(nodes, alive):
+            graph = decode_graph(nodes, alive, self.space)
+            return (graph, *rasterise(graph, self.rasteriser))
+
+        graphs, rho, overflow = jax.vmap(decode)(population.nodes, population.alive)
 
         def fem(r):
             value, status, _ = linear.evaluate(self.problem, r)
@@ -113,7 +117,6 @@ class StructuralTask:
         linked = jax.vmap(lambda a: reachable(a, seed)[: self.space.n_fixed].all())(
             graphs.adjacency)
         constraint = jnp.where(linked, volume - self.problem.volfrac, 1.0)
-        overflow = jax.vmap(lambda g: edge_overflow(g, self.rasteriser))(graphs)
         return Evaluation(objectives, desc, constraint, status, overflow)
 
 

@@ -1,3 +1,4 @@
+import gc
 import os
 import signal
 import subprocess
@@ -131,15 +132,15 @@ def test_corrupt_checkpoint_is_an_error(tmp_path):
         run(tiny_config("budget.generations=2", "run.checkpoint_every=1"), out, resume=True)
 
 
-def test_unwritable_folder_is_a_one_line_error(tmp_path, capsys):
-    if os.geteuid() == 0:
-        pytest.skip("root ignores permissions")
-    locked = tmp_path / "locked"
-    locked.mkdir()
-    locked.chmod(0o500)
-    base = ["--config", str(ROOT / "configs/demo.toml")] + [f"--set={s}" for s in TINY]
-    assert main([*base, "--out", str(locked / "run")]) != 0
-    err = capsys.readouterr().err
+def test_unwritable_folder_is_a_one_line_error(tmp_path):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("not a folder")
+    args = ["--config", str(ROOT / "configs/demo.toml"), "--out", str(blocker / "run")]
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.run([sys.executable, "-m", "pdns_jax.run", *args], env=env,
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode != 0
+    err = proc.stderr
     assert err.startswith("error:") and len(err.strip().splitlines()) == 1
 
 
@@ -186,6 +187,8 @@ def test_disk_full_is_a_one_line_error(tmp_path, capsys, monkeypatch):
         raise OSError(errno.ENOSPC, "No space left on device", str(tmp_path / "results.h5"))
 
     monkeypatch.setattr(results.ResultsWriter, "append_generation", full)
+    gc.collect()  # let earlier tests' background objects report now, not into this capture
+    capsys.readouterr()
     base = ["--config", str(ROOT / "configs/demo.toml")] + [f"--set={s}" for s in TINY]
     assert main([*base, "--out", str(tmp_path / "run")]) == 1
     err = capsys.readouterr().err.strip()
