@@ -143,6 +143,16 @@ def mbb_beam(nelx: int = 60, nely: int = 20, volfrac: float = 0.3, *, force: flo
                    "compliance", float(volfrac), none, none.copy(), material or Material(), din)
 
 
+def _mechanism_vectors(mesh, din, dout, force, k_in, k_out):
+    """Load, grounded springs and output selector ``[n_dofs]`` of a mechanism: the input force
+    and spring at ``din``, the workpiece spring at ``dout``, objective ``u[dout]``."""
+    load, springs, output = (np.zeros(mesh.n_dofs) for _ in range(3))
+    load[din] = force
+    springs[din], springs[dout] = k_in, k_out
+    output[dout] = 1.0
+    return load, springs, output
+
+
 def force_inverter(nelx: int = 40, nely: int = 20, volfrac: float = 0.2, *, k_in: float = 0.1,
                    k_out: float = 0.1, force: float = 1.0,
                    material: Material | None = None) -> Problem:
@@ -155,12 +165,7 @@ def force_inverter(nelx: int = 40, nely: int = 20, volfrac: float = 0.2, *, k_in
     fixed[mesh.dofs([mesh.node_id(0, 0), mesh.node_id(0, 1)])] = True
     din = 2 * mesh.node_id(0, nely)
     dout = 2 * mesh.node_id(nelx, nely)
-    load = np.zeros(mesh.n_dofs)
-    load[din] = force
-    springs = np.zeros(mesh.n_dofs)
-    springs[din], springs[dout] = k_in, k_out
-    output = np.zeros(mesh.n_dofs)
-    output[dout] = 1.0
+    load, springs, output = _mechanism_vectors(mesh, din, dout, force, k_in, k_out)
     none = np.zeros(mesh.shape, bool)
     return Problem("force_inverter", mesh, fixed, load, springs, output, "mechanism",
                    float(volfrac), none, none.copy(), material or Material(), din, dout)
@@ -191,12 +196,7 @@ def compliant_gripper(nelx: int = 80, nely: int = 40, volfrac: float = 0.3, *, k
     fixed[mesh.dofs(mesh.nodes_in_box(0, 0, nely - n_sup, nely))] = True
     din = 2 * mesh.node_id(0, 0)
     dout = 2 * mesh.node_id(nelx, n_gap) + 1
-    load = np.zeros(mesh.n_dofs)
-    load[din] = force
-    springs = np.zeros(mesh.n_dofs)
-    springs[din], springs[dout] = k_in, k_out
-    output = np.zeros(mesh.n_dofs)
-    output[dout] = 1.0
+    load, springs, output = _mechanism_vectors(mesh, din, dout, force, k_in, k_out)
     void = np.zeros(mesh.shape, bool)
     void[:n_gap, nelx - n_jaw:] = True
     solid = np.zeros(mesh.shape, bool)
