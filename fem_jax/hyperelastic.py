@@ -12,18 +12,33 @@ over elements with ``vmap``.
 
 Void treatment (``VoidModel``), following Wang, Lazarov & Sigmund (2014), "Interpolation scheme
 for fictitious domain techniques and topology optimization of finite strain elastic problems",
-CMAME 276:
+CMAME 276, with one rule tying it to node elimination: an element is **material** iff
+``rho > node_threshold``; every other element is **void** and is treated exactly as ``rho = 0``
+in the stiffness, the energy interpolation and the mass:
 
-* stiffness interpolation ``s(rho) = e_min + (1 - e_min) rho^penal`` (SIMP with a floor);
+* stiffness interpolation ``s(rho) = e_min + (1 - e_min) rho^penal`` for material, ``e_min``
+  for void (SIMP with a floor);
 * energy interpolation: the finite-strain energy is evaluated on a scaled displacement and
   completed by linear elasticity, ``W_e(H) = W_NH(gamma H) - W_lin(gamma H) + W_lin(H)``, with
   the smooth threshold ``gamma(rho) = (tanh(beta eta) + tanh(beta (rho - eta))) / (tanh(beta
-  eta) + tanh(beta (1 - eta)))``. Solid elements (``gamma ~ 1``) get the full Neo-Hookean
-  energy; void elements (``gamma ~ 0``) a convex quadratic energy that cannot invert or lose
-  rank however much they are distorted, so they never stop Newton. Between the two the energy is
-  smooth in ``rho``, and its small-strain limit is linear elasticity for every ``rho``;
-* node elimination: nodes that touch no element with ``rho > node_threshold`` are held at zero
-  displacement (their DOFs become fixed), which removes the near-singular modes of void regions.
+  eta) + tanh(beta (1 - eta)))`` for material and ``gamma = 0`` for void. Solid elements
+  (``gamma ~ 1``) get the full Neo-Hookean energy; void elements the convex quadratic energy
+  ``e_min W_lin(H)``, which cannot invert or lose rank however much they are distorted and does
+  not enter the step filter, so they never stop Newton. Faint material (``rho`` just above the
+  threshold, ``gamma`` from about 0.5 up) keeps part of the finite-strain energy, but all its
+  nodes are free. The small-strain limit is linear elasticity for every ``rho``;
+* node elimination: nodes that touch no material element are held at zero displacement (their
+  DOFs become fixed), which removes the near-singular modes of void regions.
+
+Why the same threshold: every element with a finite-strain part (``gamma > 0``) is material,
+so none of its nodes is eliminated; the void elements that touch eliminated nodes carry only
+the ``e_min`` linear energy, so nothing between moving material and held nodes can act as a
+barrier. Before this rule, an element of ``rho = 0.009`` (the rasteriser's area fractions
+produce such values along beam edges) kept ``gamma ~ 0.3`` of the Neo-Hookean energy with
+eliminated nodes: it could not be compressed past ``J = 0`` and acted as a rigid stop (see
+docs/accuracy.md, "Void elements", for the measured forces). Nodes shared with a material
+element stay free and get their stiffness from it; a region cut off from the supports (an
+island) is grounded by the ``e_min`` springs of the void elements around it.
 """
 
 from __future__ import annotations
@@ -89,7 +104,9 @@ class VoidModel:
       penal: SIMP exponent of the stiffness interpolation.
       e_min: stiffness floor (fraction of E) of void elements.
       eta, beta: threshold density and sharpness of the energy-interpolation threshold gamma.
-      node_threshold: nodes touching no element denser than this are eliminated.
+      node_threshold: elements with ``rho <= node_threshold`` are void (treated as ``rho = 0``:
+        stiffness ``e_min``, ``gamma = 0``, mass floor) and nodes touching only void elements
+        are eliminated.
     """
 
     penal: float = 3.0
@@ -109,15 +126,28 @@ class VoidModel:
             raise ValueError(f"VoidModel: node_threshold must lie in [0, 1), got "
                              f"{self.node_threshold!r}")
 
+    def is_material(self, rho):
+        """Material elements, ``rho > node_threshold`` (bool, same shape as ``rho``); the
+        others are void: their nodes may be eliminated and they are treated as ``rho = 0``."""
+        return rho > self.node_threshold
+
+    def effective_density(self, rho):
+        """``rho`` clipped to [0, 1] on material elements, exactly 0 on void elements."""
+        rho = jnp.clip(rho, 0.0, 1.0)
+        return jnp.where(self.is_material(rho), rho, 0.0)
+
     def stiffness(self, rho):
-        """``s(rho)``: stiffness scale of each element, same shape as ``rho``."""
-        return self.e_min + (1.0 - self.e_min) * jnp.clip(rho, 0.0, 1.0) ** self.penal
+        """``s(rho)``: stiffness scale of each element, same shape as ``rho`` (``e_min`` for
+        void elements)."""
+        return self.e_min + (1.0 - self.e_min) * self.effective_density(rho) ** self.penal
 
     def gamma(self, rho):
-        """Energy-interpolation threshold ``gamma(rho)`` in [0, 1]."""
+        """Energy-interpolation threshold ``gamma(rho)`` in [0, 1]; exactly 0 for void
+        elements (only the linear energy, no finite-strain barrier)."""
         b, h = self.beta, self.eta
         num = math.tanh(b * h) + jnp.tanh(b * (jnp.clip(rho, 0.0, 1.0) - h))
-        return num / (math.tanh(b * h) + math.tanh(b * (1.0 - h)))
+        g = num / (math.tanh(b * h) + math.tanh(b * (1.0 - h)))
+        return jnp.where(self.is_material(rho), jnp.clip(g, 0.0, 1.0), 0.0)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -222,7 +252,7 @@ class ElasticTerm:
 
     def active_dofs(self, data):
         """DOFs of nodes touching material (``rho > node_threshold``): bool ``[n_dofs]``."""
-        solid = self._rho(data) > self.void.node_threshold
+        solid = self.void.is_material(self._rho(data))
         touched = jnp.zeros(self.mesh.n_nodes, bool).at[jnp.asarray(self.mesh.elements)].max(
             jnp.broadcast_to(solid[:, None], (self.mesh.n_elements, 4))
         )
@@ -230,8 +260,9 @@ class ElasticTerm:
 
     def lumped_mass(self, data, dtype=jnp.float64):
         """Row-sum lumped mass of each DOF (t), ``[n_dofs]``; element mass scales with
-        ``e_min + (1 - e_min) rho`` (no penalisation: mass is proportional to material)."""
-        rho = jnp.clip(self._rho(data), 0.0, 1.0)
+        ``e_min + (1 - e_min) rho`` (no penalisation: mass is proportional to material; void
+        elements, ``rho <= node_threshold``, count as ``rho = 0``)."""
+        rho = self.void.effective_density(self._rho(data))
         scale = self.void.e_min + (1.0 - self.void.e_min) * rho
         m_el = self.material.density * jnp.asarray(self.weights, dtype).sum(axis=1) * scale
         m_node = jnp.zeros(self.mesh.n_nodes, dtype).at[jnp.asarray(self.mesh.elements)].add(
