@@ -47,6 +47,11 @@ class NewtonStatus(enum.IntEnum):
     LINE_SEARCH_FAILED = 2
     INVALID_INPUT = 3
     LINEAR_SOLVE_FAILED = 4
+    #: Set by the simulator, not by Newton: the start configuration touches or penetrates an
+    #: obstacle (``ContactHistory`` names the pair and its distance); nothing is simulated.
+    START_INTERSECTING = 5
+    #: Set by the simulator: the contact boundary has more segments than its capacity.
+    CAPACITY_EXCEEDED = 6
 
 
 @dataclasses.dataclass(frozen=True)

@@ -13,8 +13,15 @@ gamma a_{n+1})`` (Kane, Marsden, Ortiz & West 2000). Displacement control: the D
 ``scene.dirichlet`` follow ``dirichlet_path[n]`` (e.g. pads translated along a path, see
 :func:`pad_dirichlet`); nodes touching no material are held at zero.
 
-The scene is static configuration: which terms exist (inertia on/off, material model, loads)
-is decided when the simulator is built, so an effect a scene does not ask for is not computed.
+The scene is static configuration: which terms exist (inertia on/off, material model, loads,
+contact with or without friction) is decided when the simulator is built, so an effect a scene
+does not ask for is not computed: a scene without contact builds no contact term.
+
+Contact (``scene.contact``, :mod:`fem_jax.contact`): the contact boundary is derived from the
+densities once per simulation; a design whose boundary overflows its capacity or whose start
+configuration touches an obstacle is not simulated (``CAPACITY_EXCEEDED``,
+``START_INTERSECTING``). With friction each load step is solved ``friction_iterations`` times at
+most, the lagged normal forces and tangents refreshed from the last solution in between.
 """
 
 from __future__ import annotations
@@ -27,13 +34,14 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
+from fem_jax.contact import ContactModel, ContactTerm, staircase_surface
 from fem_jax.hyperelastic import ElasticTerm, VoidModel
 from fem_jax.materials import Material
 from fem_jax.mesh import StructuredMesh
 from fem_jax.newton import NewtonConfig, NewtonStatus, newton_solve
 from fem_jax.potential import IncrementalPotential, InertiaTerm, LoadTerm
 
-__all__ = ["Scene", "History", "make_simulator", "pad_dirichlet"]
+__all__ = ["Scene", "History", "ContactHistory", "make_simulator", "pad_dirichlet"]
 
 _BETA, _GAMMA = 0.25, 0.5
 
@@ -57,6 +65,8 @@ class Scene:
       linear_solve: the Newton linear solver (default :func:`fem_jax.solvers.solve_spd`).
       record_dofs: int ``[n_rec]`` DOFs whose displacement is recorded after every step
         (``History.u_record``); default none.
+      contact: a :class:`~fem_jax.contact.ContactModel` (obstacles, barrier and friction
+        options) or ``None`` for no contact at all.
     """
 
     mesh: StructuredMesh
@@ -72,6 +82,7 @@ class Scene:
     coords: np.ndarray | None = None
     linear_solve: object = None
     record_dofs: np.ndarray | None = None
+    contact: ContactModel | None = None
 
     def __post_init__(self):
         n = self.mesh.n_dofs
@@ -91,6 +102,9 @@ class Scene:
         if rec.ndim != 1 or (rec.size and (rec.min() < 0 or rec.max() >= n)):
             raise ValueError(f"Scene: record_dofs must be 1-D DOF ids in [0, {n})")
         object.__setattr__(self, "record_dofs", rec.astype(np.int64))
+        if self.contact is not None and not isinstance(self.contact, ContactModel):
+            raise ValueError(f"Scene: contact must be a ContactModel or None, got "
+                             f"{type(self.contact).__name__}")
 
 
 def pad_dirichlet(mesh: StructuredMesh, pads, translations):
@@ -121,6 +135,35 @@ def pad_dirichlet(mesh: StructuredMesh, pads, translations):
     return dirichlet, pad_of_dof, path
 
 
+class ContactHistory(NamedTuple):
+    """Contact outputs of one simulation (leading batch axis under ``vmap``).
+
+    Attributes:
+      force_normal, force_tangential: ``[n_steps, 2]`` force of the body on the reported
+        objects (N): barrier (normal) and friction (tangential) parts, summed over pairs.
+      length: ``[n_steps]`` length of the objects' outlines within ``dhat`` of the body (mm).
+      area: ``[n_steps]`` that length times the out-of-plane thickness (mm^2).
+      min_distance: ``[n_steps]`` smallest distance of any pair, walls included (mm).
+      kappa: ``[n_steps]`` barrier stiffness used in each step (N/mm^5).
+      friction_updates: ``[n_steps]`` lagged-friction solves of each step.
+      segments: int32, contact segments of the design.
+      start_segment, start_pair, start_distance: the closest pair at rest (segment slot, pair
+        index in obstacle order) and its distance (mm); ``<= 0`` gives ``START_INTERSECTING``.
+    """
+
+    force_normal: jax.Array
+    force_tangential: jax.Array
+    length: jax.Array
+    area: jax.Array
+    min_distance: jax.Array
+    kappa: jax.Array
+    friction_updates: jax.Array
+    segments: jax.Array
+    start_segment: jax.Array
+    start_pair: jax.Array
+    start_distance: jax.Array
+
+
 class History(NamedTuple):
     """Result of one simulation (leading batch axis under ``vmap``).
 
@@ -135,6 +178,7 @@ class History(NamedTuple):
       status: int32, ``CONVERGED`` or the status of the first failed step (later steps are not
         attempted and repeat the last accepted state).
       failed_step: int32, index of that step or -1.
+      contact: :class:`ContactHistory`, or ``None`` for a scene without contact.
     """
 
     u: jax.Array
@@ -149,6 +193,7 @@ class History(NamedTuple):
     step_status: jax.Array
     status: jax.Array
     failed_step: jax.Array
+    contact: ContactHistory | None = None
 
 
 def make_simulator(scene: Scene):
@@ -158,6 +203,8 @@ def make_simulator(scene: Scene):
     read on ``scene.dirichlet``); ``load_path`` ``[n_steps, n_dofs]`` (N, required iff
     ``scene.loads``); ``u0``, ``v0`` ``[n_dofs]`` initial state (default at rest). Returns a
     :class:`History`. One design per call: ``jax.vmap`` it over designs (and ``jit``).
+    ``simulate.potential`` is the incremental potential it minimises (its terms are the
+    effects the scene declares) and ``simulate.contact`` the contact term or ``None``.
     """
     mesh = scene.mesh
     elastic = ElasticTerm.create(mesh, scene.material, scene.void, scene.coords)
@@ -166,6 +213,10 @@ def make_simulator(scene: Scene):
         terms.append(LoadTerm())
     if scene.inertia:
         terms.append(InertiaTerm.create(mesh))
+    contact = None
+    if scene.contact is not None:
+        contact = ContactTerm.create(mesh, scene.contact, scene.material, scene.coords)
+        terms.append(contact)
     potential = IncrementalPotential(tuple(terms))
     solve = scene.linear_solve
     if solve is None:
@@ -221,21 +272,83 @@ def make_simulator(scene: Scene):
             per_pad = jax.ops.segment_sum(g, seg, n_seg)[:-1]
             return per_pad.reshape(max(scene.n_pads, 1), 2)[: scene.n_pads]
 
+        # Contact: boundary from the densities, start check, barrier stiffness (per design).
+        cdata0, cstart = {}, ()
+        status0 = jnp.where(valid, NewtonStatus.CONVERGED, NewtonStatus.INVALID_INPUT)
+        if contact is not None:
+            surf = staircase_surface(mesh, densities, contact.capacity,
+                                     scene.contact.solid_threshold)
+            n_pairs = contact.n_pairs
+            cdata0 = {"contact": {
+                "element": surf.element, "local": surf.local, "length": surf.length,
+                "mask": surf.mask, "kappa": jnp.asarray(contact.kappa_min, dtype),
+                "lam": jnp.zeros((contact.capacity, n_pairs), dtype),
+                "beta": jnp.zeros((contact.capacity, n_pairs), dtype),
+                "tangent": jnp.zeros((contact.capacity, n_pairs, 2), dtype), "u_ref": u0}}
+            start_ok, start_seg, start_pair, start_d = contact.start_check(cdata0["contact"])
+            status0 = jnp.where(status0 != NewtonStatus.CONVERGED, status0, jnp.where(
+                surf.overflow, NewtonStatus.CAPACITY_EXCEEDED, jnp.where(
+                    start_ok, NewtonStatus.CONVERGED, NewtonStatus.START_INTERSECTING)))
+            cstart = (surf.count, start_seg, start_pair, start_d)
+
         data0 = step_data(jnp.zeros(mesh.n_dofs, dtype))  # the initial state carries no load
+        data0.update(cdata0)
         if scene.inertia:
             data0.update(u_tilde=u0, mass=mass, inertia_coef=jnp.zeros((), dtype))
-        g_full = potential.gradient(u0, data0)
+        alive0 = status0 == NewtonStatus.CONVERGED
+        u_eval = jnp.where(alive0, u0, 0.0)
+        g_full = jnp.where(alive0, potential.gradient(u_eval, data0), 0.0)
         g0 = jnp.where(dirichlet, g_full, 0.0)
         if scene.inertia:  # M a_0 = -f_int(u_0) on the free DOFs (no load at t = 0)
             a0 = jnp.where(fixed, 0.0, -g_full / jnp.where(mass > 0, mass, 1.0))
         else:
             a0 = jnp.zeros_like(u0)
-        status0 = jnp.where(valid, NewtonStatus.CONVERGED, NewtonStatus.INVALID_INPUT)
+        ccarry0 = ()
+        if contact is not None:
+            g_b = jnp.where(alive0, contact.barrier_gradient(u_eval, data0), 0.0)
+            kappa0 = contact.initial_kappa(g_full - contact.kappa_min * g_b, g_b, ~fixed)
+            ccarry0 = (kappa0, jnp.asarray(jnp.inf, dtype))
         carry0 = (u0, v0, a0, g0, jnp.zeros((), dtype), status0.astype(jnp.int32),
-                  jnp.where(valid, -1, 0).astype(jnp.int32), jnp.asarray(0, jnp.int32))
+                  jnp.where(alive0, -1, 0).astype(jnp.int32), jnp.asarray(0, jnp.int32), ccarry0)
+
+        def solve_step(data, u, target, force_scale, alive):
+            """Newton for one load step; with friction, repeated with refreshed lagged state."""
+            if contact is None:
+                return newton_solve(potential, mesh, solve, data, u, fixed, target, scene.newton,
+                                    force_scale=force_scale, skip=~alive), ()
+            c0 = dict(data["contact"], u_ref=u)
+            if not scene.contact.frictional:
+                res = newton_solve(potential, mesh, solve, dict(data, contact=c0), u, fixed,
+                                   target, scene.newton, force_scale=force_scale, skip=~alive)
+                return res, (res, c0, jnp.asarray(1, jnp.int32))
+
+            def lag(state):
+                res, c, j, _ = state
+                lam, beta, tang = contact.lagged_friction(res.u, c)
+                c_new = dict(c, lam=lam, beta=beta, tangent=tang)
+                r = newton_solve(potential, mesh, solve, dict(data, contact=c_new), res.u, fixed,
+                                 target, scene.newton, force_scale=force_scale,
+                                 skip=~alive | (res.status != NewtonStatus.CONVERGED))
+                r = r._replace(iterations=res.iterations + r.iterations,
+                               halvings=res.halvings + r.halvings,
+                               projected=res.projected + r.projected)
+                scale = jnp.maximum(jnp.max(jnp.abs(lam)), jnp.finfo(dtype).tiny)
+                change = jnp.max(jnp.abs(lam - c["lam"])) / scale
+                return r, c_new, j + 1, change
+
+            # The first solve uses the lagged state of the previous step's solution.
+            lam, beta, tang = contact.lagged_friction(u, c0)
+            c1 = dict(c0, lam=lam, beta=beta, tangent=tang)
+            res = newton_solve(potential, mesh, solve, dict(data, contact=c1), u, fixed, target,
+                               scene.newton, force_scale=force_scale, skip=~alive)
+            state = lax.while_loop(
+                lambda st: (st[2] < scene.contact.friction_iterations)
+                & (st[0].status == NewtonStatus.CONVERGED) & (st[3] > scene.contact.friction_rtol),
+                lag, (res, c1, jnp.asarray(1, jnp.int32), jnp.asarray(jnp.inf, dtype)))
+            return state[0], (state[0], state[1], state[2])
 
         def step(carry, xs):
-            u, v, a, g_prev, w_pad, status, failed, k = carry
+            u, v, a, g_prev, w_pad, status, failed, k, ccarry = carry
             target, f = xs
             data = step_data(f)
             force_scale = jnp.linalg.norm(f) if scene.loads else jnp.zeros((), dtype)
@@ -243,12 +356,16 @@ def make_simulator(scene: Scene):
                 coef = 1.0 / (_BETA * scene.dt ** 2)
                 u_tilde = u + scene.dt * v + scene.dt ** 2 * (0.5 - _BETA) * a
                 data.update(u_tilde=u_tilde, mass=mass, inertia_coef=jnp.asarray(coef, dtype))
+            if contact is not None:
+                kappa, d_prev = ccarry
+                data["contact"] = dict(cdata0["contact"], kappa=kappa)
             target = jnp.where(dirichlet, target, 0.0)
             alive = status == NewtonStatus.CONVERGED
-            res = newton_solve(potential, mesh, solve, data, u, fixed, target, scene.newton,
-                               force_scale=force_scale, skip=~alive)
+            res, cres = solve_step(data, u, target, force_scale, alive)
             ok = alive & (res.status == NewtonStatus.CONVERGED)
             u_new = jnp.where(ok, res.u, u)
+            if contact is not None:
+                data["contact"] = cres[1]
             if scene.inertia:
                 a_new = jnp.where(fixed & ~dirichlet, 0.0, coef * (u_new - u_tilde))
                 v_new = v + scene.dt * ((1.0 - _GAMMA) * a + _GAMMA * a_new)
@@ -263,12 +380,22 @@ def make_simulator(scene: Scene):
             out = (reactions(g), elastic.energy(u_new, base), kinetic,
                    jnp.dot(f, u_new) if scene.loads else jnp.zeros((), dtype), w_pad,
                    u_new[record], res.iterations, step_status)
+            cout = ()
+            if contact is not None:
+                o = contact.outputs(u_new, data["contact"])
+                ccarry = (contact.update_kappa(kappa, o["min_distance"], d_prev),
+                          o["min_distance"])
+                cout = (o["force_normal"], o["force_tangential"], o["length"],
+                        o["length"] * scene.material.thickness, o["min_distance"], kappa,
+                        jnp.where(alive, cres[2], 0))
             return (u_new, v_new, a_new, g, w_pad, step_status,
-                    jnp.where((failed < 0) & ~ok, k, failed), k + 1), out
+                    jnp.where((failed < 0) & ~ok, k, failed), k + 1, ccarry), (out, cout)
 
         loads = load_path if scene.loads else jnp.zeros((n_steps, 0), dtype)
-        carry, out = lax.scan(step, carry0, (dirichlet_path, loads))
-        u, v, _, _, _, status, failed, _ = carry
-        return History(u, v, *out, status, failed)
+        carry, (out, cout) = lax.scan(step, carry0, (dirichlet_path, loads))
+        u, v, _, _, _, status, failed, _, _ = carry
+        chist = ContactHistory(*cout, *cstart) if contact is not None else None
+        return History(u, v, *out, status, failed, chist)
 
+    simulate.potential, simulate.contact = potential, contact
     return simulate

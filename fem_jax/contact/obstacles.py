@@ -1,0 +1,263 @@
+"""Rigid obstacles behind one geometry interface: a half-plane wall, a disc, a simple polygon.
+
+The deformable body's contact boundary is a set of segments ``[pa, pb]`` (mm, current
+positions, see :mod:`fem_jax.contact.surface`). An obstacle turns one segment into a fixed
+number ``n_pairs`` of contact *pairs*; pair ``k`` couples the body's material point
+``g = (1 - beta_k) pa + beta_k pb`` with the obstacle's closest point. Every method works on one
+segment (batch with ``vmap``):
+
+* ``sq_distances(pa, pb) -> [n_pairs]``: squared distances (mm^2) fed to the barrier; ``0``
+  where the pair penetrates (the barrier is then ``+inf``);
+* ``distances(pa, pb) -> [n_pairs]``: signed distances (mm), negative when penetrating (only
+  the disc and the wall have an inside; polygon pairs are unsigned, the step filter keeps them
+  apart);
+* ``weights(length) -> [n_pairs]``: quadrature weight of each pair (mm), from the segment's
+  rest ``length``: a segment against the disc carries its length, each end point half of it,
+  a polygon vertex its share of the polygon's perimeter;
+* ``frames(pa, pb) -> (beta [n_pairs], normal [n_pairs, 2])``: closest-point parameter on the
+  segment and unit normal pointing from the obstacle to the body (friction, force directions);
+* ``motion_bound(da, db) -> [n_pairs]``: a bound on how fast each pair's distance can shrink
+  when the end points move by ``da, db`` (the continuous collision check);
+* ``inside(p) -> bool``: whether a point lies inside the obstacle (start-configuration check);
+* ``length_share`` ``[n_pairs]``: the fraction of the segment each pair stands for when contact
+  length is measured (1 for the disc's one pair, 1/2 per end point; 0 for the polygon's
+  vertex pairs, which would count the same contact twice).
+
+``mu`` is the Coulomb friction coefficient of the body against the obstacle; ``is_object``
+marks obstacles whose contact force and contact length are reported (the symmetry wall is not).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from fem_jax.contact.barrier import point_segment_sq_distance, segment_parameter
+
+__all__ = ["Wall", "Disc", "Polygon"]
+
+
+def _unit(v):
+    n = jnp.sqrt(jnp.dot(v, v))
+    return v / jnp.where(n > 0, n, 1.0)
+
+
+def _check_mu(name, mu):
+    if not (math.isfinite(mu) and mu >= 0):
+        raise ValueError(f"{name}: mu must be finite and >= 0, got {mu!r}")
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Wall:
+    """Rigid half-plane ``{x : normal . x <= offset}``; the body stays where ``normal . x >
+    offset``. Pairs: the segment's two end points (weight half the length each).
+
+    Attributes:
+      normal: unit vector ``(nx, ny)`` into the admissible side.
+      offset: ``normal . x`` on the wall (mm).
+      mu: friction coefficient (default 0: a frictionless symmetry plane).
+      is_object: whether forces on it are reported as the object's.
+    """
+
+    normal: tuple = (0.0, 1.0)
+    offset: float = 0.0
+    mu: float = 0.0
+    is_object: bool = False
+    n_pairs = 2
+    length_share = (0.5, 0.5)
+
+    def __post_init__(self):
+        n = np.asarray(self.normal, dtype=float)
+        if n.shape != (2,) or not np.all(np.isfinite(n)) or np.linalg.norm(n) == 0:
+            raise ValueError(f"Wall: normal must be a finite non-zero 2-vector, got {self.normal}")
+        if not math.isfinite(self.offset):
+            raise ValueError(f"Wall: offset must be finite, got {self.offset!r}")
+        _check_mu("Wall", self.mu)
+        object.__setattr__(self, "normal", tuple(float(c) for c in n / np.linalg.norm(n)))
+
+    def distances(self, pa, pb):
+        n = jnp.asarray(self.normal, pa.dtype)
+        return jnp.stack([jnp.dot(n, pa), jnp.dot(n, pb)]) - self.offset
+
+    def sq_distances(self, pa, pb):
+        d = self.distances(pa, pb)
+        return jnp.where(d > 0, d * d, 0.0)
+
+    def weights(self, length):
+        return jnp.stack([0.5 * length, 0.5 * length])
+
+    def frames(self, pa, pb):
+        n = jnp.asarray(self.normal, pa.dtype)
+        return jnp.array([0.0, 1.0], pa.dtype), jnp.stack([n, n])
+
+    def motion_bound(self, da, db):
+        n = jnp.asarray(self.normal, da.dtype)
+        return jnp.stack([jnp.abs(jnp.dot(n, da)), jnp.abs(jnp.dot(n, db))])
+
+    def inside(self, p):
+        return jnp.dot(jnp.asarray(self.normal, p.dtype), p) <= self.offset
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Disc:
+    """Rigid disc (analytic distance). One pair per segment: the disc against the whole
+    segment, ``d = |c - closest point of [pa, pb]| - radius`` (so a small disc cannot slip
+    between two boundary nodes), weighted by the segment length.
+
+    Attributes:
+      centre: ``(x, y)`` (mm). radius: (mm, > 0). mu: friction coefficient.
+      is_object: whether forces on it are reported as the object's (default True).
+    """
+
+    centre: tuple
+    radius: float
+    mu: float = 0.0
+    is_object: bool = True
+    n_pairs = 1
+    length_share = (1.0,)
+
+    def __post_init__(self):
+        c = np.asarray(self.centre, dtype=float)
+        if c.shape != (2,) or not np.all(np.isfinite(c)):
+            raise ValueError(f"Disc: centre must be a finite 2-vector, got {self.centre}")
+        if not (math.isfinite(self.radius) and self.radius > 0):
+            raise ValueError(f"Disc: radius must be finite and > 0, got {self.radius!r}")
+        _check_mu("Disc", self.mu)
+        object.__setattr__(self, "centre", (float(c[0]), float(c[1])))
+
+    def distances(self, pa, pb):
+        c = jnp.asarray(self.centre, pa.dtype)
+        return (jnp.sqrt(point_segment_sq_distance(c, pa, pb)) - self.radius)[None]
+
+    def sq_distances(self, pa, pb):
+        d = self.distances(pa, pb)
+        return jnp.where(d > 0, d * d, 0.0)
+
+    def weights(self, length):
+        return jnp.reshape(length, (1,))
+
+    def frames(self, pa, pb):
+        c = jnp.asarray(self.centre, pa.dtype)
+        t = segment_parameter(c, pa, pb)
+        return t[None], _unit(pa + t * (pb - pa) - c)[None]
+
+    def motion_bound(self, da, db):
+        return jnp.maximum(jnp.linalg.norm(da), jnp.linalg.norm(db))[None]
+
+    def inside(self, p):
+        c = jnp.asarray(self.centre, p.dtype)
+        return jnp.sum((p - c) ** 2) <= self.radius ** 2
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Polygon:
+    """Rigid simple polygon (concave allowed), vertices counter-clockwise or clockwise.
+
+    Pairs per body segment, as ipc-toolkit sums them in 2D: each of the segment's two end
+    points against every polygon edge (weight half the segment length each), then every polygon
+    vertex against the segment (weight half the two adjacent polygon edges). Distances are
+    unsigned point-segment distances with the clamped parameter.
+
+    Attributes:
+      vertices: ``[n_vertices, 2]`` (mm), the closed outline without repeating the first vertex.
+      mu: friction coefficient. is_object: whether forces on it are reported (default True).
+    """
+
+    vertices: np.ndarray
+    mu: float = 0.0
+    is_object: bool = True
+
+    def __post_init__(self):
+        v = np.asarray(self.vertices, dtype=float)
+        if v.ndim != 2 or v.shape[1] != 2 or v.shape[0] < 3 or not np.all(np.isfinite(v)):
+            raise ValueError(f"Polygon: vertices must be finite [n >= 3, 2], got {v.shape}")
+        e = np.roll(v, -1, axis=0) - v
+        if np.any(np.linalg.norm(e, axis=1) == 0):
+            raise ValueError("Polygon: repeated consecutive vertices")
+        _check_mu("Polygon", self.mu)
+        object.__setattr__(self, "vertices", v)
+
+    @property
+    def n_pairs(self) -> int:
+        return 3 * len(self.vertices)
+
+    @property
+    def length_share(self) -> tuple:
+        n = len(self.vertices)
+        return (0.5,) * (2 * n) + (0.0,) * n
+
+    def _edges(self, dtype):
+        v = jnp.asarray(self.vertices, dtype)
+        return v, jnp.roll(v, -1, axis=0)
+
+    def _vertex_share(self):
+        e = np.linalg.norm(np.roll(self.vertices, -1, axis=0) - self.vertices, axis=1)
+        return 0.5 * (e + np.roll(e, 1))
+
+    def sq_distances(self, pa, pb):
+        a, b = self._edges(pa.dtype)
+        return jnp.concatenate([_vmap_ps(pa, a, b), _vmap_ps(pb, a, b), _vmap_ps_rev(a, pa, pb)])
+
+    def distances(self, pa, pb):
+        return jnp.sqrt(self.sq_distances(pa, pb))
+
+    def weights(self, length):
+        n = len(self.vertices)
+        half = jnp.full((2 * n,), 0.5) * length
+        return jnp.concatenate([half, jnp.asarray(self._vertex_share(), half.dtype)])
+
+    def frames(self, pa, pb):
+        a, b = self._edges(pa.dtype)
+        n = len(self.vertices)
+
+        def end_normals(p):
+            t = _vmap_param(p, a, b)
+            q = a + t[:, None] * (b - a)
+            return _vmap_unit(p[None, :] - q)
+
+        t_v = _vmap_param_rev(a, pa, pb)
+        g_v = pa[None, :] + t_v[:, None] * (pb - pa)[None, :]
+        beta = jnp.concatenate([jnp.zeros(n, pa.dtype), jnp.ones(n, pa.dtype), t_v])
+        normal = jnp.concatenate([end_normals(pa), end_normals(pb), _vmap_unit(g_v - a)])
+        return beta, normal
+
+    def motion_bound(self, da, db):
+        n = len(self.vertices)
+        la, lb = jnp.linalg.norm(da), jnp.linalg.norm(db)
+        return jnp.concatenate([jnp.full(n, la), jnp.full(n, lb),
+                                jnp.full(n, jnp.maximum(la, lb))])
+
+    def inside(self, p):
+        """Even-odd rule (a point on the outline counts as inside)."""
+        a, b = self._edges(p.dtype)
+        crosses = ((a[:, 1] > p[1]) != (b[:, 1] > p[1])) & (
+            p[0] < a[:, 0] + (p[1] - a[:, 1]) * (b[:, 0] - a[:, 0])
+            / jnp.where(b[:, 1] != a[:, 1], b[:, 1] - a[:, 1], 1.0))
+        on_outline = jnp.min(_vmap_ps(p, a, b)) == 0
+        return (jnp.sum(crosses) % 2 == 1) | on_outline
+
+
+def _vmap_ps(p, a, b):
+    """Squared distances from point ``p`` to segments ``[a_i, b_i]`` ``[n]``."""
+    return jax.vmap(point_segment_sq_distance, (None, 0, 0))(p, a, b)
+
+
+def _vmap_ps_rev(v, pa, pb):
+    """Squared distances from points ``v_i`` to one segment ``[pa, pb]`` ``[n]``."""
+    return jax.vmap(point_segment_sq_distance, (0, None, None))(v, pa, pb)
+
+
+def _vmap_param(p, a, b):
+    return jax.vmap(segment_parameter, (None, 0, 0))(p, a, b)
+
+
+def _vmap_param_rev(v, pa, pb):
+    return jax.vmap(segment_parameter, (0, None, None))(v, pa, pb)
+
+
+def _vmap_unit(v):
+    return jax.vmap(_unit)(v)

@@ -1,0 +1,418 @@
+"""Contact and friction as one term of the incremental potential (IPC, Li et al. 2020).
+
+For the body's contact segments ``s`` (:mod:`fem_jax.contact.surface`) and the pairs ``k`` each
+obstacle forms with them (:mod:`fem_jax.contact.obstacles`)::
+
+    B(u) = kappa * sum_{s,k} w_sk b(d_sk(u)^2, dhat^2)                          (barrier)
+    D(u) = sum_{s,k} mu_k lambda_sk f0(|T_sk . (g_sk(u) - g_sk(u_ref))|, eps_v)  (friction)
+
+``w_sk`` = pair weight (mm, from the rest boundary length) x out-of-plane thickness, so ``B``
+is a surface integral and forces converge under mesh refinement; ``b`` and ``f0`` are IPC's
+barrier and mollifier (:mod:`fem_jax.contact.barrier`). Friction is *lagged*: the normal force
+``lambda_sk = -kappa w_sk db/dd`` (N), the closest-point parameter ``beta_sk`` of the body point
+``g_sk = (1 - beta) pa + beta pb`` and the tangent ``T_sk`` are frozen at a lagged state and
+refreshed a few times per load step; ``u_ref`` is the displacement at the start of the step.
+
+Every pair involves the 8 DOFs of one element, so :meth:`ContactTerm.element_hessians` returns
+``[n_el, 8, 8]`` like the elastic term. :meth:`ContactTerm.max_step` is the continuous
+collision check: additive CCD (Li, Kaufman & Jiang 2021) on every pair, which uses only the
+distance functions and a bound on how fast a pair can approach, so its step is never past the
+time of impact and the rescaling ``s`` stops each pair at ``s`` times its starting distance
+(``s = 0.2``: 0.8 of the time of impact for a head-on approach, as ipc-toolkit rescales).
+
+The barrier stiffness follows IPC's rules, per design: ``kappa_min`` makes the barrier
+pressure at gap ``dhat / 2`` equal to ``kappa_pressure * E`` (E the body's Young's modulus);
+the start value is ``argmin |grad E + kappa grad B|`` clamped to ``[kappa_min, 100 kappa_min]``;
+it doubles (up to ``kappa_max_factor * kappa_min``) after a load step whose minimum distance
+fell below ``kappa_growth_threshold * dhat`` and shrank.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from fem_jax.contact.barrier import barrier, friction_f0, friction_f1
+from fem_jax.mesh import StructuredMesh
+
+__all__ = ["ContactModel", "ContactTerm"]
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class ContactModel:
+    """Static options of contact (part of a scene).
+
+    Attributes:
+      obstacles: tuple of :class:`~fem_jax.contact.obstacles.Wall`, ``Disc``, ``Polygon``.
+      dhat_rel: barrier activation distance ``dhat`` as a fraction of the element size.
+      kappa_pressure: barrier pressure at gap ``dhat / 2`` (fraction of E) that sets
+        ``kappa_min``.
+      kappa_max_factor: ``kappa`` never exceeds this multiple of ``kappa_min``.
+      kappa_growth_threshold: ``kappa`` doubles after a step whose minimum distance fell below
+        this fraction of ``dhat`` and shrank.
+      eps_v_rel: friction sliding threshold ``eps_v`` (tangential displacement per load step)
+        as a fraction of the element size.
+      friction_iterations: lagged friction updates per load step (>= 1); the loop stops early
+        when the normal forces change by less than ``friction_rtol``.
+      friction_rtol: relative change of the lagged normal forces that ends the updates.
+      capacity: contact segments per design (``None``: ``2 (nelx + nely) + n_el / 4``).
+      solid_threshold: density from which an element is solid for the contact boundary.
+      ccd_iterations: additive-CCD iterations per pair and step (a pair that needs more keeps
+        its last, still safe, step).
+      ccd_separation: the ``s`` of additive CCD.
+      contact_pressure_rel: a pair is *in contact* where its barrier pressure exceeds this
+        fraction of E (contact length and area count those pairs).
+    """
+
+    obstacles: tuple
+    dhat_rel: float = 0.1
+    kappa_pressure: float = 0.1
+    kappa_max_factor: float = 1e4
+    kappa_growth_threshold: float = 1e-2
+    eps_v_rel: float = 1e-2
+    friction_iterations: int = 3
+    friction_rtol: float = 1e-3
+    capacity: int | None = None
+    solid_threshold: float = 0.5
+    ccd_iterations: int = 32
+    ccd_separation: float = 0.2
+    contact_pressure_rel: float = 1e-3
+
+    def __post_init__(self):
+        obstacles = tuple(self.obstacles)
+        if not obstacles:
+            raise ValueError("ContactModel: obstacles must not be empty")
+        for o in obstacles:
+            if not hasattr(o, "sq_distances"):
+                raise ValueError(f"ContactModel: {type(o).__name__} is not an obstacle")
+        object.__setattr__(self, "obstacles", obstacles)
+        for name in ("dhat_rel", "kappa_pressure", "eps_v_rel", "contact_pressure_rel",
+                     "friction_rtol", "kappa_growth_threshold"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"ContactModel: {name} must be finite and > 0, got {v!r}")
+        if not self.kappa_max_factor >= 1:
+            raise ValueError(f"ContactModel: kappa_max_factor must be >= 1, got "
+                             f"{self.kappa_max_factor!r}")
+        if self.friction_iterations < 1 or self.ccd_iterations < 1:
+            raise ValueError("ContactModel: friction_iterations and ccd_iterations must be >= 1")
+        if self.capacity is not None and self.capacity < 1:
+            raise ValueError(f"ContactModel: capacity must be >= 1, got {self.capacity!r}")
+        if not 0 < self.solid_threshold <= 1:
+            raise ValueError(f"ContactModel: solid_threshold must lie in (0, 1], got "
+                             f"{self.solid_threshold!r}")
+        if not 0 < self.ccd_separation < 1:
+            raise ValueError(f"ContactModel: ccd_separation must lie in (0, 1), got "
+                             f"{self.ccd_separation!r}")
+
+    @property
+    def frictional(self) -> bool:
+        return any(o.mu > 0 for o in self.obstacles)
+
+
+def _dbarrier_dx(x, xh):
+    """``db/dx`` of the barrier (mm^2); 0 outside ``(0, xh)``."""
+    inside = (x > 0) & (x < xh)
+    xs = jnp.where(inside, x, 0.5 * xh)
+    val = -2.0 * (xs - xh) * jnp.log(xs / xh) - (xs - xh) ** 2 / xs
+    return jnp.where(inside, val, 0.0)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class ContactTerm:
+    """Barrier and lagged friction against rigid obstacles (one design; see module docstring).
+
+    Reads ``data["contact"]``, a dict with the :class:`~fem_jax.contact.surface.Surface`
+    fields ``element, local, length, mask`` and ``kappa`` (N/mm^5), ``lam [cap, K]`` (N),
+    ``beta [cap, K]``, ``tangent [cap, K, 2]`` (lagged friction state) and ``u_ref [n_dofs]``
+    (mm), with ``K = n_pairs`` summed over the obstacles. Build with :meth:`create`.
+    """
+
+    mesh: StructuredMesh
+    model: ContactModel
+    element_coords: np.ndarray  # [n_el, 4, 2] rest node positions (mm)
+    thickness: float
+    dhat: float
+    kappa_min: float
+    eps_v: float
+    pair_mu: np.ndarray  # [K]
+    pair_object: np.ndarray  # [K] bool: pair with a reported object
+    pair_share: np.ndarray  # [K] fraction of its segment a pair stands for in contact length
+    contact_pressure: float  # MPa, from which a pair counts as in contact
+
+    @classmethod
+    def create(cls, mesh: StructuredMesh, model: ContactModel, material, coords=None):
+        """Static set-up from the mesh (optionally mapped ``coords``) and the body's material."""
+        xy = np.asarray(mesh.coords if coords is None else coords, np.float64)
+        h = min(mesh.hx, mesh.hy)
+        dhat = model.dhat_rel * h
+        d = 0.5 * dhat
+        slope = 2.0 * d * abs(float(_dbarrier_dx(jnp.asarray(d * d), dhat * dhat)))
+        kappa_min = model.kappa_pressure * material.E / slope
+        mu = np.concatenate([np.full(o.n_pairs, o.mu) for o in model.obstacles])
+        obj = np.concatenate([np.full(o.n_pairs, o.is_object) for o in model.obstacles])
+        share = np.concatenate([np.asarray(o.length_share, float) for o in model.obstacles])
+        return cls(mesh, model, xy[mesh.elements], float(material.thickness), dhat, kappa_min,
+                   model.eps_v_rel * h, mu, obj, share, model.contact_pressure_rel * material.E)
+
+    @property
+    def capacity(self) -> int:
+        m = self.mesh
+        return self.model.capacity or 2 * (m.nelx + m.nely) + m.n_elements // 4
+
+    @property
+    def n_pairs(self) -> int:
+        return int(self.pair_mu.shape[0])
+
+    # --- per segment ----------------------------------------------------------------------
+
+    def _endpoints(self, ue, element, local):
+        x = jnp.asarray(self.element_coords, ue.dtype)[element] + ue.reshape(4, 2)
+        return x[local[0]], x[local[1]]
+
+    def _concat(self, method, *args):
+        return jnp.concatenate([getattr(o, method)(*args) for o in self.model.obstacles])
+
+    def _segment_energy(self, ue, ue_ref, element, local, length, mask, kappa, lam, beta, tang):
+        pa, pb = self._endpoints(ue, element, local)
+        xh = self.dhat ** 2
+        x = jnp.where(mask, self._concat("sq_distances", pa, pb), xh)
+        w = self._concat("weights", length) * self.thickness
+        e = kappa * jnp.sum(w * barrier(x, xh))
+        if self.model.frictional:
+            ra, rb = self._endpoints(ue_ref, element, local)
+            dg = (1.0 - beta)[:, None] * (pa - ra) + beta[:, None] * (pb - rb)
+            y = jnp.abs(jnp.sum(tang * dg, axis=-1))
+            mu = jnp.asarray(self.pair_mu, ue.dtype)
+            e = e + jnp.sum(jnp.where(mask, mu * lam, 0.0) * friction_f0(y, self.eps_v))
+        return e
+
+    def _per_segment(self, u, c):
+        edofs = jnp.asarray(self.mesh.element_dofs)[c["element"]]
+        return u[edofs], c["u_ref"][edofs]
+
+    def _args(self, c):
+        return (c["element"], c["local"], c["length"], c["mask"], c["kappa"], c["lam"],
+                c["beta"], c["tangent"])
+
+    # --- the term protocol -----------------------------------------------------------------
+
+    def energy(self, u, data):
+        c = data["contact"]
+        ue, ur = self._per_segment(u, c)
+        per = jax.vmap(self._segment_energy,
+                       (0, 0, 0, 0, 0, 0, None, 0, 0, 0))(ue, ur, *self._args(c))
+        return jnp.sum(per)
+
+    def element_hessians(self, u, data):
+        c = data["contact"]
+        ue, ur = self._per_segment(u, c)
+        hess = jax.vmap(jax.hessian(self._segment_energy),
+                        (0, 0, 0, 0, 0, 0, None, 0, 0, 0))(ue, ur, *self._args(c))
+        hess = jnp.where(c["mask"][:, None, None], hess, 0.0)
+        return jax.ops.segment_sum(hess, c["element"], self.mesh.n_elements)
+
+    def max_step(self, u, du, data):
+        """Largest step in (0, 1] along ``du`` that additive CCD proves collision-free.
+
+        Run per (segment, obstacle): the distance is the minimum over that obstacle's pairs
+        and the approach rate bound the maximum of theirs, so a segment sliding along the wall
+        is not slowed down by a far-away object's bound."""
+        c = data["contact"]
+        edofs = jnp.asarray(self.mesh.element_dofs)[c["element"]]
+        ue, due = u[edofs], du[edofs]
+        obstacles = self.model.obstacles
+
+        def dist(t):  # t [cap, n_obs] -> distances [cap, n_obs]
+            def one(ue_s, due_s, t_s, element, local):
+                return jnp.stack([
+                    jnp.min(o.distances(*self._endpoints(ue_s + t_s[i] * due_s, element, local)))
+                    for i, o in enumerate(obstacles)])
+
+            return jax.vmap(one)(ue, due, t, c["element"], c["local"])
+
+        def bound(due_s, local):
+            x = due_s.reshape(4, 2)
+            return jnp.stack([jnp.max(o.motion_bound(x[local[0]], x[local[1]]))
+                              for o in obstacles])
+
+        d0 = dist(jnp.zeros((ue.shape[0], len(obstacles)), u.dtype))
+        lp = jax.vmap(bound)(due, c["local"])
+        t = _additive_ccd(dist, d0, lp, self.model.ccd_separation, self.model.ccd_iterations)
+        t = jnp.where(c["mask"][:, None], t, 1.0)
+        return jnp.minimum(jnp.min(t), 1.0).astype(u.dtype)
+
+    # --- lagged friction, stiffness and outputs --------------------------------------------
+
+    def _pair_state(self, u, c):
+        """Per pair at ``u``: squared distance, normal force magnitude (N), beta, normal."""
+        ue, _ = self._per_segment(u, c)
+
+        def one(ue_s, element, local, length, mask):
+            pa, pb = self._endpoints(ue_s, element, local)
+            xh = self.dhat ** 2
+            x = jnp.where(mask, self._concat("sq_distances", pa, pb), xh)
+            w = self._concat("weights", length) * self.thickness
+            lam = -c["kappa"] * w * _dbarrier_dx(x, xh) * 2.0 * jnp.sqrt(x)
+            beta, normal = self._frames(pa, pb)
+            return x, jnp.where(mask, lam, 0.0), beta, normal
+
+        return jax.vmap(one)(ue, c["element"], c["local"], c["length"], c["mask"])
+
+    def _frames(self, pa, pb):
+        parts = [o.frames(pa, pb) for o in self.model.obstacles]
+        return (jnp.concatenate([p[0] for p in parts]), jnp.concatenate([p[1] for p in parts]))
+
+    def normal_forces(self, u, c):
+        """Normal force magnitude of every pair at ``u`` (N), ``[cap, K]``; divide by
+        :meth:`pair_areas` for the contact pressure."""
+        return self._pair_state(u, c)[1]
+
+    def pair_areas(self, c):
+        """Quadrature weight x thickness of every pair (mm^2), ``[cap, K]``."""
+        return jax.vmap(lambda length: self._concat("weights", length))(c["length"]) * (
+            self.thickness)
+
+    def lagged_friction(self, u, c):
+        """Friction state frozen at ``u``: ``(lam [cap, K], beta [cap, K], tangent [cap, K,
+        2])``."""
+        _, lam, beta, normal = self._pair_state(u, c)
+        tangent = jnp.stack([-normal[..., 1], normal[..., 0]], axis=-1)
+        return lam, beta, tangent
+
+    def barrier_gradient(self, u, data):
+        """``grad_u B(u)`` for ``kappa = 1`` ``[n_dofs]`` (IPC's initial-stiffness rule)."""
+        c = dict(data["contact"], kappa=jnp.ones((), u.dtype), lam=jnp.zeros_like(
+            data["contact"]["lam"]))
+        return jax.grad(self.energy)(u, dict(data, contact=c))
+
+    def initial_kappa(self, grad_energy, grad_barrier, free):
+        """``argmin_kappa |g_E + kappa g_B|`` on the free DOFs, clamped to ``[kappa_min, 100
+        kappa_min]`` (``kappa_min`` where there is no contact)."""
+        ge, gb = jnp.where(free, grad_energy, 0.0), jnp.where(free, grad_barrier, 0.0)
+        den = jnp.dot(gb, gb)
+        k = -jnp.dot(gb, ge) / jnp.where(den > 0, den, 1.0)
+        k = jnp.where(den > 0, k, self.kappa_min)
+        return jnp.clip(k, self.kappa_min, 100.0 * self.kappa_min)
+
+    def update_kappa(self, kappa, d_min, d_min_prev):
+        """Double ``kappa`` when the minimum distance is tiny and still shrinking."""
+        tiny = self.model.kappa_growth_threshold * self.dhat
+        grow = (d_min < tiny) & (d_min < d_min_prev)
+        return jnp.where(grow, jnp.minimum(2.0 * kappa, self.model.kappa_max_factor
+                                           * self.kappa_min), kappa)
+
+    def min_distance(self, u, c):
+        """Smallest signed distance over all pairs of real segments (mm)."""
+        ue, _ = self._per_segment(u, c)
+
+        def one(ue_s, element, local):
+            pa, pb = self._endpoints(ue_s, element, local)
+            return self._concat("distances", pa, pb)
+
+        d = jax.vmap(one)(ue, c["element"], c["local"])
+        return jnp.min(jnp.where(c["mask"][:, None], d, jnp.inf))
+
+    def start_check(self, c):
+        """At rest: ``(ok, segment, pair, distance)`` of the closest pair; ``ok`` is false when
+        any pair touches or penetrates (distance <= 0) or a boundary point is inside an
+        obstacle."""
+        u0 = jnp.zeros(self.mesh.n_dofs, c["length"].dtype)
+        ue, _ = self._per_segment(u0, c)
+
+        def one(ue_s, element, local):
+            pa, pb = self._endpoints(ue_s, element, local)
+            inside = jnp.any(jnp.stack([o.inside(pa) | o.inside(pb)
+                                        for o in self.model.obstacles]))
+            return self._concat("distances", pa, pb), inside
+
+        d, inside = jax.vmap(one)(ue, c["element"], c["local"])
+        d = jnp.where(c["mask"][:, None], d, jnp.inf)
+        d = jnp.where((inside & c["mask"])[:, None], jnp.minimum(d, 0.0), d)
+        flat = jnp.argmin(d)
+        seg, pair = jnp.divmod(flat, d.shape[1])
+        dmin = d.reshape(-1)[flat]
+        return dmin > 0, seg.astype(jnp.int32), pair.astype(jnp.int32), dmin
+
+    def outputs(self, u, c):
+        """Contact outputs at ``u`` (friction with the lagged state in ``c``).
+
+        Returns a dict: ``force_normal [2]``, ``force_tangential [2]`` (N, force of the body on
+        the reported objects: barrier and friction parts), ``length`` (mm: contact length on
+        the reported objects, see :meth:`contact_length`), ``min_distance`` (mm, all
+        obstacles).
+        """
+        x, lam_now, _, normal = self._pair_state(u, c)
+        obj = jnp.asarray(self.pair_object)
+        f_n = -jnp.sum(jnp.where(obj[None, :, None], lam_now[..., None] * normal, 0.0), (0, 1))
+        f_t = jnp.zeros(2, u.dtype)
+        if self.model.frictional:
+            ue, ur = self._per_segment(u, c)
+
+            def slide(ue_s, ur_s, element, local, beta, tang):
+                pa, pb = self._endpoints(ue_s, element, local)
+                ra, rb = self._endpoints(ur_s, element, local)
+                dg = (1.0 - beta)[:, None] * (pa - ra) + beta[:, None] * (pb - rb)
+                return jnp.sum(tang * dg, axis=-1)
+
+            y = jax.vmap(slide)(ue, ur, c["element"], c["local"], c["beta"], c["tangent"])
+            mag = (jnp.asarray(self.pair_mu, u.dtype) * c["lam"]
+                   * friction_f1(jnp.abs(y), self.eps_v) * jnp.sign(y))
+            f_t = jnp.sum(jnp.where(obj[None, :, None], mag[..., None] * c["tangent"], 0.0),
+                          (0, 1))
+        return {"force_normal": f_n, "force_tangential": f_t,
+                "length": self.contact_length(u, c, lam_now, normal),
+                "min_distance": self.min_distance(u, c)}
+
+    def contact_length(self, u, c, lam, normal):
+        """Length (mm) of body boundary in contact with the reported objects.
+
+        A pair is in contact where its pressure ``lam / (w thickness)`` exceeds
+        ``contact_pressure``; it contributes its share of its segment projected on the
+        obstacle's tangent, so a staircase boundary along a slope or an arc counts the length
+        of the surface it approximates, not the sum of its steps. With the pressure field
+        converging under refinement, so does this length (``docs/contact.md``).
+        """
+        ue, _ = self._per_segment(u, c)
+        pa, pb = jax.vmap(self._endpoints)(ue, c["element"], c["local"])
+        tangent = jnp.stack([-normal[..., 1], normal[..., 0]], axis=-1)
+        proj = jnp.abs(jnp.sum(tangent * (pb - pa)[:, None, :], axis=-1))
+        area = self.pair_areas(c)
+        pressure = lam / jnp.where(area > 0, area, 1.0)
+        share = jnp.asarray(self.pair_share * self.pair_object, u.dtype)
+        on = (pressure > self.contact_pressure) & c["mask"][:, None]
+        return jnp.sum(jnp.where(on, share * proj, 0.0))
+
+
+def _additive_ccd(dist, d0, lp, s, iterations):
+    """Additive CCD: the largest step fraction ``t`` in [0, 1] found safe, ``[cap, n]``.
+
+    ``dist(t [cap, n]) -> [cap, n]`` distances after the step fraction ``t``; ``d0`` at
+    ``t = 0``; ``lp`` bounds ``|d distance / dt|``. A step ``0.9 d / lp`` (the first
+    ``(1 - s) d0 / lp``) cannot pass through contact; a pair stops once it would come closer
+    than ``s d0``, or reaches ``t = 1``, or after ``iterations`` advances.
+    """
+    moving = (lp > 0) & (d0 > 0)
+    lps = jnp.where(moving, lp, 1.0)
+    t = jnp.where(moving, 0.0, jnp.where(d0 > 0, 1.0, 0.0))
+    done = ~moving
+    tc = (1.0 - s) * d0 / lps
+    gap = s * d0
+
+    def body(state):
+        t, tc, done, k = state
+        t_try = jnp.minimum(t + tc, 1.0)
+        d = dist(jnp.where(done, t, t_try))
+        stop = (d < gap) & (t > 0)
+        reached = t_try >= 1.0
+        t_new = jnp.where(done | stop, t, t_try)
+        done_new = done | stop | reached
+        return t_new, 0.9 * jnp.maximum(d, 0.0) / lps, done_new, k + 1
+
+    t, _, _, _ = jax.lax.while_loop(lambda st: ~jnp.all(st[2]) & (st[3] < iterations), body,
+                                    (t, tc, done, 0))
+    return t

@@ -1,0 +1,163 @@
+"""Contact in the simulator: effects, statuses, friction law, Hertz, intersection-free steps."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from fem_jax.contact import ContactModel, ContactTerm, Disc, Polygon, Wall, staircase_surface
+from fem_jax.materials import Material
+from fem_jax.mesh import StructuredMesh
+from fem_jax.newton import NewtonStatus
+from fem_jax.simulate import Scene, make_simulator, pad_dirichlet
+
+MAT = Material(E=1.5, nu=0.45, thickness=1.0)
+
+
+def _press(mesh, n_steps, dy, dx=0.0, n_press=None):
+    """Top pad pressed down by ``dy`` over ``n_press`` steps, then moved by ``dx`` along x."""
+    n_press = n_steps if n_press is None else n_press
+    tr = np.zeros((n_steps, 1, 2))
+    tr[:, 0, 1] = -dy * np.minimum(np.arange(1, n_steps + 1) / n_press, 1.0)
+    if n_steps > n_press:
+        tr[n_press:, 0, 0] = dx * np.arange(1, n_steps - n_press + 1) / (n_steps - n_press)
+    return pad_dirichlet(mesh, [mesh.edge_nodes("top")], tr)
+
+
+def test_scene_without_contact_builds_no_contact_term():
+    """No contact declared: no contact term at all. Contact declared with an obstacle out of
+    reach: the same displacements and Newton iterations as without it."""
+    mesh = StructuredMesh(8, 3, 8.0, 3.0)
+    dirichlet, pad, path = _press(mesh, 3, 0.3)
+    plain = make_simulator(Scene(mesh, dirichlet, pad, 1, MAT))
+    assert plain.contact is None
+    assert [type(t).__name__ for t in plain.potential.terms] == ["ElasticTerm"]
+    far = make_simulator(Scene(mesh, dirichlet, pad, 1, MAT,
+                               contact=ContactModel((Wall((0.0, 1.0), -5.0),))))
+    h0 = jax.jit(plain)(jnp.ones(mesh.shape), jnp.asarray(path))
+    h1 = jax.jit(far)(jnp.ones(mesh.shape), jnp.asarray(path))
+    assert h0.contact is None and int(h0.status) == int(h1.status) == NewtonStatus.CONVERGED
+    np.testing.assert_array_equal(h0.iterations, h1.iterations)
+    np.testing.assert_allclose(h0.u, h1.u, rtol=0, atol=1e-12)
+    assert np.all(np.asarray(h1.contact.force_normal) == 0)
+
+
+def test_start_statuses_and_near_contact_start():
+    """A disc overlapping the body, or touching it, is refused with its pair and distance; a
+    contact boundary over capacity is refused; a disc closer than dhat at rest is simulated
+    (no NaN, the gap stays positive)."""
+    mesh = StructuredMesh(8, 3, 8.0, 3.0)
+    dirichlet, pad, path = _press(mesh, 2, 0.0)
+    path = -path  # the pad lifts the body towards the disc above it
+    dhat = 0.1 * 1.0
+    for gap, expect in ((-0.2, NewtonStatus.START_INTERSECTING),
+                        (0.0, NewtonStatus.START_INTERSECTING),
+                        (0.5 * dhat, NewtonStatus.CONVERGED)):
+        disc = Disc((4.0, 3.0 + 2.0 + gap), 2.0)
+        tr = np.zeros((2, 1, 2))
+        tr[:, 0, 1] = [0.02, 0.04]
+        _, _, up = pad_dirichlet(mesh, [mesh.edge_nodes("bottom")], tr)
+        scene = Scene(mesh, *pad_dirichlet(mesh, [mesh.edge_nodes("bottom")], tr)[:2], 1, MAT,
+                      contact=ContactModel((disc,)))
+        sim = jax.jit(make_simulator(scene))
+        h = sim(jnp.ones(mesh.shape), jnp.asarray(up))
+        assert int(h.status) == expect, gap
+        assert all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree_util.tree_leaves(h))
+        np.testing.assert_allclose(float(h.contact.start_distance), gap, atol=1e-12)
+        if expect == NewtonStatus.CONVERGED:
+            assert np.all(np.asarray(h.contact.min_distance) > 0)
+            assert float(h.contact.force_normal[-1, 1]) > 0  # the body pushes the disc up
+        else:
+            assert int(h.failed_step) == 0
+    small = Scene(mesh, dirichlet, pad, 1, MAT,
+                  contact=ContactModel((Wall((0.0, 1.0), -1.0),), capacity=10))
+    h = jax.jit(make_simulator(small))(jnp.ones(mesh.shape), jnp.asarray(path))
+    assert int(h.status) == NewtonStatus.CAPACITY_EXCEEDED and int(h.contact.segments) == 22
+
+
+def test_friction_block_sticks_then_slides_at_mu_n():
+    """A block pressed on a rough wall (mu = 0.5) by its top pad, then dragged along it: the
+    friction force stays below mu N while the contact sticks and reaches mu N (within 2%) once
+    it slides; the pad reaction agrees with the contact force; nothing interpenetrates."""
+    mu = 0.5
+    mesh = StructuredMesh(10, 3, 10.0, 3.0, y0=0.05)
+    wall = Wall((0.0, 1.0), 0.0, mu=mu, is_object=True)
+    dirichlet, pad, path = _press(mesh, 12, 0.15, dx=1.0, n_press=4)
+    sim = jax.jit(make_simulator(Scene(mesh, dirichlet, pad, 1, MAT,
+                                       contact=ContactModel((wall,)))))
+    h = sim(jnp.ones(mesh.shape), jnp.asarray(path))
+    assert int(h.status) == NewtonStatus.CONVERGED
+    c = h.contact
+    assert np.all(np.asarray(c.min_distance) > 0)
+    fn, ft = -np.asarray(c.force_normal[:, 1]), np.asarray(c.force_tangential[:, 0])
+    assert np.all(fn[3:] > 0.05)
+    ratio = np.abs(ft) / fn
+    # Pressing only: no tangential load; first drag step sticks; then full sliding.
+    assert np.all(ratio[:4] < 0.05 * mu)
+    assert 0.05 * mu < ratio[4] < 0.9 * mu
+    np.testing.assert_allclose(ratio[-4:], mu, rtol=2e-2)
+    # Equilibrium: the pad's force on the block is the block's force on the wall.
+    force = np.asarray(c.force_normal + c.force_tangential)
+    np.testing.assert_allclose(np.asarray(h.reactions[:, 0]), force, rtol=1e-6,
+                               atol=1e-6 * fn.max())
+
+
+def _hertz(h, R=20.0, W=8.0, H=5.0, delta=0.06, n=4):
+    """A half block (symmetry at x = 0) lifted by ``delta`` into a rigid disc of radius ``R``:
+    measured and Hertz contact half-width ``(a, a_hertz)``, plane strain, rigid indenter."""
+    mesh = StructuredMesh(int(round(W / h)), int(round(H / h)), W, H)
+    disc = Disc((0.0, H + R + 0.05 * h), R)
+    bottom, left = mesh.edge_nodes("bottom"), mesh.edge_nodes("left")
+    dirichlet = np.zeros(mesh.n_dofs, bool)
+    dirichlet[2 * bottom] = dirichlet[2 * bottom + 1] = dirichlet[2 * left] = True
+    pad = np.full(mesh.n_dofs, -1, np.int32)
+    pad[2 * bottom] = pad[2 * bottom + 1] = 0
+    path = np.zeros((n, mesh.n_dofs))
+    path[:, 2 * bottom + 1] = np.linspace(0, delta, n + 1)[1:, None]
+    sim = make_simulator(Scene(mesh, dirichlet, pad, 1, MAT, contact=ContactModel((disc,))))
+    hist = jax.jit(sim)(jnp.ones(mesh.shape), jnp.asarray(path))
+    assert int(hist.status) == NewtonStatus.CONVERGED
+    assert np.all(np.asarray(hist.contact.min_distance) > 0)
+    p = 2.0 * float(hist.contact.force_normal[-1, 1])  # N per mm, both halves
+    np.testing.assert_allclose(p, 2.0 * float(hist.reactions[-1, 0, 1]), rtol=1e-6)
+    e_star = MAT.E / (1.0 - MAT.nu ** 2)
+    return float(hist.contact.length[-1]), np.sqrt(4.0 * p * R / (np.pi * e_star))
+
+
+def test_hertz_contact_width_converges():
+    """Contact half-width of a rigid cylinder on an elastic block against Hertz: the error
+    falls under refinement (measured +27% at h = 0.4 mm, +19% at 0.2, +5% at 0.1: the
+    barrier's reach dhat = 0.1 h smears the contact edge; the fine-mesh table is in
+    docs/contact.md)."""
+    errs = [a / a_h - 1.0 for a, a_h in (_hertz(0.4), _hertz(0.2))]
+    assert 0 < errs[1] < 0.25 and errs[1] < 0.8 * errs[0], errs
+
+
+def test_step_filter_prevents_tunnelling():
+    """A body stepping clean through a thin sliver in one Newton step: the barrier alone would
+    accept the far side (finite energy there), the step filter stops the step before the
+    sliver."""
+    mesh = StructuredMesh(2, 1, 2.0, 1.0)
+    sliver = Polygon(np.array([[-1.0, 2.0], [3.0, 2.0], [3.0, 2.05], [-1.0, 2.05]]))
+    term = ContactTerm.create(mesh, ContactModel((sliver,), capacity=8), MAT)
+    surf = staircase_surface(mesh, jnp.ones(mesh.shape), 8)
+    n_pairs = term.n_pairs
+    c = {"element": surf.element, "local": surf.local, "length": surf.length, "mask": surf.mask,
+         "kappa": jnp.asarray(term.kappa_min), "lam": jnp.zeros((8, n_pairs)),
+         "beta": jnp.zeros((8, n_pairs)), "tangent": jnp.zeros((8, n_pairs, 2)),
+         "u_ref": jnp.zeros(mesh.n_dofs)}
+    du = jnp.tile(jnp.array([0.0, 3.0]), mesh.n_nodes)  # top at y = 4: past the sliver
+    data = {"contact": c}
+    assert np.isfinite(float(term.energy(du, data)))
+    assert float(term.energy(du, data)) == 0.0
+    alpha = float(term.max_step(jnp.zeros(mesh.n_dofs), du, data))
+    assert 0 < alpha < 1.0 / 3.0  # the top (y = 1) meets the sliver (y = 2) at alpha = 1/3
+    assert float(term.min_distance(alpha * du, c)) > 0
+
+
+@pytest.mark.parametrize("bad", [{"dhat_rel": 0.0}, {"capacity": 0}, {"ccd_separation": 1.0},
+                                 {"friction_iterations": 0}, {"obstacles": ()}])
+def test_contact_model_rejects_bad_options(bad):
+    kw = {"obstacles": (Wall(),)} | bad
+    with pytest.raises(ValueError):
+        ContactModel(**kw)
