@@ -35,6 +35,7 @@ import jax.numpy as jnp
 from jax import lax
 
 from fem_jax.hyperelastic import project_psd
+from fem_jax.potential import CoupledHessian
 
 __all__ = ["NewtonStatus", "NewtonConfig", "NewtonResult", "newton_solve"]
 
@@ -129,6 +130,24 @@ def _all_finite(tree):
     leaves = [jnp.all(jnp.isfinite(x)) for x in jax.tree_util.tree_leaves(tree)
               if jnp.issubdtype(jnp.asarray(x).dtype, jnp.inexact)]
     return jnp.all(jnp.stack(leaves)) if leaves else jnp.asarray(True)
+
+
+def _project(ke, project):
+    """Element-wise PSD projection where ``project`` (a :class:`CoupledHessian`'s contact
+    blocks are PSD already and stay as they are)."""
+    if isinstance(ke, CoupledHessian):
+        return ke._replace(elements=lax.cond(project, project_psd, lambda m: m, ke.elements))
+    return lax.cond(project, project_psd, lambda m: m, ke)
+
+
+def _diagonal(ke, edofs, u):
+    """Diagonal of the assembled matrix ``[n_dofs]``."""
+    if isinstance(ke, CoupledHessian):
+        el = ke.elements + ke.contact
+        return jnp.zeros_like(u).at[edofs.reshape(-1)].add(
+            jnp.diagonal(el, axis1=1, axis2=2).reshape(-1))
+    return jnp.zeros_like(u).at[edofs.reshape(-1)].add(
+        jnp.diagonal(ke, axis1=1, axis2=2).reshape(-1))
 
 
 def newton_solve(potential, mesh, linear_solve, data, u0, fixed, u_target,
@@ -235,10 +254,8 @@ def newton_solve(potential, mesh, linear_solve, data, u0, fixed, u_target,
         def attempt(c):
             k, _, _ = c
             project = (k >= 1) | (config.hessian == "projected")
-            ke = lax.cond(project, project_psd, lambda m: m, ke_exact)
-            diag = jnp.zeros_like(s.u).at[edofs.reshape(-1)].add(
-                jnp.diagonal(ke, axis1=1, axis2=2).reshape(-1)
-            )
+            ke = _project(ke_exact, project)
+            diag = _diagonal(ke, edofs, s.u)
             springs = config.regularization * diag + jnp.finfo(dtype).tiny
             d, lin_status = linear_solve(mesh, ke, fixed, rhs, springs)
             d = jnp.where(fixed, gap, d)

@@ -18,11 +18,30 @@ Terms present are exactly the effects a scene asks for: a scene without inertia 
 from __future__ import annotations
 
 import dataclasses
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 
-__all__ = ["IncrementalPotential", "LoadTerm", "InertiaTerm"]
+__all__ = ["IncrementalPotential", "LoadTerm", "InertiaTerm", "CoupledHessian"]
+
+
+class CoupledHessian(NamedTuple):
+    """Hessian of a potential whose terms couple DOFs of different elements (contact between
+    two bodies): ``K = sum_e P_e^T (elements_e + contact_e) P_e + sum_p Q_p^T pairs_p Q_p``.
+
+    Attributes:
+      elements: ``[n_el, 8, 8]`` element matrices that Newton may project to PSD.
+      contact: ``[n_el, 8, 8]`` element-diagonal blocks of the coupling terms, already
+        positive semi-definite together with ``pairs`` (never projected again).
+      pairs: ``[n_pairs, 16, 16]`` off-diagonal coupling blocks (zero 8x8 diagonal blocks).
+      pair_dofs: int ``[n_pairs, 16]`` DOFs of each coupling block.
+    """
+
+    elements: jax.Array
+    contact: jax.Array
+    pairs: jax.Array
+    pair_dofs: jax.Array
 
 
 @dataclasses.dataclass(frozen=True)
@@ -83,12 +102,19 @@ class IncrementalPotential:
         return jax.value_and_grad(self.energy)(u, data)
 
     def element_hessians(self, u, data):
-        """Summed element Hessians ``[n_el, 8, 8]`` (N/mm)."""
+        """Summed element Hessians ``[n_el, 8, 8]`` (N/mm), or a :class:`CoupledHessian` when
+        a term couples elements."""
         parts = [t.element_hessians(u, data) for t in self.terms
                  if hasattr(t, "element_hessians")]
         if not parts:
             raise ValueError("IncrementalPotential: no term provides element_hessians")
-        return sum(parts)
+        coupled = [p for p in parts if isinstance(p, CoupledHessian)]
+        elements = sum(p for p in parts if not isinstance(p, CoupledHessian))
+        if not coupled:
+            return elements
+        return CoupledHessian(elements, sum(c.contact for c in coupled),
+                              jnp.concatenate([c.pairs for c in coupled]),
+                              jnp.concatenate([c.pair_dofs for c in coupled]))
 
     def max_step(self, u, du, data):
         """Largest admissible step in (0, 1] along ``du`` over all terms with a filter."""

@@ -34,7 +34,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from fem_jax.contact import ContactModel, ContactTerm, staircase_surface
+from fem_jax.contact import ContactModel
+from fem_jax.contact.layer import ContactLayer
 from fem_jax.hyperelastic import ElasticTerm, VoidModel
 from fem_jax.materials import Material
 from fem_jax.mesh import StructuredMesh
@@ -105,6 +106,8 @@ class Scene:
         if self.contact is not None and not isinstance(self.contact, ContactModel):
             raise ValueError(f"Scene: contact must be a ContactModel or None, got "
                              f"{type(self.contact).__name__}")
+        if self.contact is not None and self.contact.soft is not None and self.inertia:
+            raise ValueError("Scene: inertia with a deformable object is not supported")
 
 
 def pad_dirichlet(mesh: StructuredMesh, pads, translations):
@@ -146,9 +149,15 @@ class ContactHistory(NamedTuple):
       min_distance: ``[n_steps]`` smallest distance of any pair, walls included (mm).
       kappa: ``[n_steps]`` barrier stiffness used in each step (N/mm^5).
       friction_updates: ``[n_steps]`` lagged-friction solves of each step.
+      object_energy: ``[n_steps]`` strain energy of a deformable object (N mm; 0 if rigid).
+      pair_overflow: ``[n_steps]`` body-object segment pairs within dhat that got no Hessian
+        (0 when all fit in ``pair_capacity``; always 0 for rigid objects).
       segments: int32, contact segments of the design.
       start_segment, start_pair, start_distance: the closest pair at rest (segment slot, pair
-        index in obstacle order) and its distance (mm); ``<= 0`` gives ``START_INTERSECTING``.
+        index in obstacle order; -1, -1 for the deformable object) and its distance (mm);
+        ``<= 0`` gives ``START_INTERSECTING``.
+      object_u: ``[n_object_dofs]`` final displacement of a deformable object (mm; empty if
+        rigid), on the object's mesh.
     """
 
     force_normal: jax.Array
@@ -158,10 +167,13 @@ class ContactHistory(NamedTuple):
     min_distance: jax.Array
     kappa: jax.Array
     friction_updates: jax.Array
+    object_energy: jax.Array
+    pair_overflow: jax.Array
     segments: jax.Array
     start_segment: jax.Array
     start_pair: jax.Array
     start_distance: jax.Array
+    object_u: jax.Array
 
 
 class History(NamedTuple):
@@ -204,7 +216,8 @@ def make_simulator(scene: Scene):
     ``scene.loads``); ``u0``, ``v0`` ``[n_dofs]`` initial state (default at rest). Returns a
     :class:`History`. One design per call: ``jax.vmap`` it over designs (and ``jit``).
     ``simulate.potential`` is the incremental potential it minimises (its terms are the
-    effects the scene declares) and ``simulate.contact`` the contact term or ``None``.
+    effects the scene declares) and ``simulate.contact`` the
+    :class:`~fem_jax.contact.layer.ContactLayer` or ``None``.
     """
     mesh = scene.mesh
     elastic = ElasticTerm.create(mesh, scene.material, scene.void, scene.coords)
@@ -213,20 +226,32 @@ def make_simulator(scene: Scene):
         terms.append(LoadTerm())
     if scene.inertia:
         terms.append(InertiaTerm.create(mesh))
-    contact = None
-    if scene.contact is not None:
-        contact = ContactTerm.create(mesh, scene.contact, scene.material, scene.coords)
-        terms.append(contact)
-    potential = IncrementalPotential(tuple(terms))
     solve = scene.linear_solve
     if solve is None:
         from fem_jax.solvers import solve_spd as solve
+    contact = None
+    n1, n2 = mesh.n_dofs, 0
+    solver_mesh = mesh
+    if scene.contact is not None:
+        contact = ContactLayer.create(mesh, scene.contact, scene.material, scene.coords)
+        terms = contact.terms(terms)
+        n2 = contact.n_object_dofs
+        solver_mesh = contact.solver_mesh
+        solve = contact.linear_solve(solve)
+    potential = IncrementalPotential(tuple(terms))
     dirichlet = jnp.asarray(scene.dirichlet)
     pad_of_dof = jnp.asarray(scene.pad_of_dof)
     comp = jnp.arange(mesh.n_dofs) % 2
     seg = jnp.where(pad_of_dof >= 0, 2 * pad_of_dof + comp, 2 * max(scene.n_pads, 1))
     n_seg = 2 * max(scene.n_pads, 1) + 1
     record = jnp.asarray(scene.record_dofs)
+    held_object = jnp.asarray(np.zeros(0, bool) if contact is None else contact.object_fixed())
+
+    def full(x_body, fill=0.0):
+        """A body vector ``[n1]`` extended over the object's DOFs ``[n1 + n2]``."""
+        if n2 == 0:
+            return x_body
+        return jnp.concatenate([x_body, jnp.full((n2,), fill, x_body.dtype)])
 
     def simulate(densities, dirichlet_path, load_path=None, u0=None, v0=None):
         n_steps = dirichlet_path.shape[0]
@@ -259,46 +284,37 @@ def make_simulator(scene: Scene):
         dirichlet_path = jnp.where(valid, dirichlet_path, 0.0)
         u0, v0 = jnp.where(valid, u0, 0.0), jnp.where(valid, v0, 0.0)
         base = {"densities": densities}
-        fixed = dirichlet | ~elastic.active_dofs(base)
+        body_fixed = dirichlet | ~elastic.active_dofs(base)
+        fixed = jnp.concatenate([body_fixed, held_object]) if n2 else body_fixed
         mass = elastic.lumped_mass(base, dtype) if scene.inertia else None
-
-        def step_data(f):
-            data = dict(base)
-            if scene.loads:
-                data["f_ext"] = f
-            return data
-
-        def reactions(g):
-            per_pad = jax.ops.segment_sum(g, seg, n_seg)[:-1]
-            return per_pad.reshape(max(scene.n_pads, 1), 2)[: scene.n_pads]
+        u0f = full(u0)
 
         # Contact: boundary from the densities, start check, barrier stiffness (per design).
         cdata0, cstart = {}, ()
         status0 = jnp.where(valid, NewtonStatus.CONVERGED, NewtonStatus.INVALID_INPUT)
         if contact is not None:
-            surf = staircase_surface(mesh, densities, contact.capacity,
-                                     scene.contact.solid_threshold)
-            n_pairs = contact.n_pairs
-            cdata0 = {"contact": {
-                "element": surf.element, "local": surf.local, "length": surf.length,
-                "mask": surf.mask, "kappa": jnp.asarray(contact.kappa_min, dtype),
-                "lam": jnp.zeros((contact.capacity, n_pairs), dtype),
-                "beta": jnp.zeros((contact.capacity, n_pairs), dtype),
-                "tangent": jnp.zeros((contact.capacity, n_pairs, 2), dtype), "u_ref": u0}}
-            start_ok, start_seg, start_pair, start_d = contact.start_check(cdata0["contact"])
+            cdata0, overflow, start_ok, cstart = contact.init_data(densities, u0f, dtype)
             status0 = jnp.where(status0 != NewtonStatus.CONVERGED, status0, jnp.where(
-                surf.overflow, NewtonStatus.CAPACITY_EXCEEDED, jnp.where(
+                overflow, NewtonStatus.CAPACITY_EXCEEDED, jnp.where(
                     start_ok, NewtonStatus.CONVERGED, NewtonStatus.START_INTERSECTING)))
-            cstart = (surf.count, start_seg, start_pair, start_d)
+
+        def step_data(f):
+            data = dict(base, **cdata0)
+            if scene.loads:
+                data["f_ext"] = f
+            return data
+
+        def reactions(g):
+            per_pad = jax.ops.segment_sum(g[:n1], seg, n_seg)[:-1]
+            return per_pad.reshape(max(scene.n_pads, 1), 2)[: scene.n_pads]
 
         data0 = step_data(jnp.zeros(mesh.n_dofs, dtype))  # the initial state carries no load
-        data0.update(cdata0)
         if scene.inertia:
             data0.update(u_tilde=u0, mass=mass, inertia_coef=jnp.zeros((), dtype))
         alive0 = status0 == NewtonStatus.CONVERGED
-        u_eval = jnp.where(alive0, u0, 0.0)
+        u_eval = jnp.where(alive0, u0f, 0.0)
         g_full = jnp.where(alive0, potential.gradient(u_eval, data0), 0.0)
-        g0 = jnp.where(dirichlet, g_full, 0.0)
+        g0 = jnp.where(full(dirichlet, False), g_full, 0.0)
         if scene.inertia:  # M a_0 = -f_int(u_0) on the free DOFs (no load at t = 0)
             a0 = jnp.where(fixed, 0.0, -g_full / jnp.where(mass > 0, mass, 1.0))
         else:
@@ -308,44 +324,42 @@ def make_simulator(scene: Scene):
             g_b = jnp.where(alive0, contact.barrier_gradient(u_eval, data0), 0.0)
             kappa0 = contact.initial_kappa(g_full - contact.kappa_min * g_b, g_b, ~fixed)
             ccarry0 = (kappa0, jnp.asarray(jnp.inf, dtype))
-        carry0 = (u0, v0, a0, g0, jnp.zeros((), dtype), status0.astype(jnp.int32),
+        carry0 = (u0f, v0, a0, g0, jnp.zeros((), dtype), status0.astype(jnp.int32),
                   jnp.where(alive0, -1, 0).astype(jnp.int32), jnp.asarray(0, jnp.int32), ccarry0)
 
+        def newton(data, u, target, force_scale, skip):
+            return newton_solve(potential, solver_mesh, solve, data, u, fixed, target,
+                                scene.newton, force_scale=force_scale, skip=skip)
+
         def solve_step(data, u, target, force_scale, alive):
-            """Newton for one load step; with friction, repeated with refreshed lagged state."""
+            """Newton for one load step; with friction, repeated with refreshed lagged state.
+            Returns the result, the data it ended with and the number of solves."""
             if contact is None:
-                return newton_solve(potential, mesh, solve, data, u, fixed, target, scene.newton,
-                                    force_scale=force_scale, skip=~alive), ()
-            c0 = dict(data["contact"], u_ref=u)
-            if not scene.contact.frictional:
-                res = newton_solve(potential, mesh, solve, dict(data, contact=c0), u, fixed,
-                                   target, scene.newton, force_scale=force_scale, skip=~alive)
-                return res, (res, c0, jnp.asarray(1, jnp.int32))
+                return newton(data, u, target, force_scale, ~alive), data, 1
+            data = dict(data, contact=dict(data["contact"], u_ref=u))
+            if not contact.frictional:
+                return newton(data, u, target, force_scale, ~alive), data, jnp.asarray(1)
 
             def lag(state):
-                res, c, j, _ = state
-                lam, beta, tang = contact.lagged_friction(res.u, c)
-                c_new = dict(c, lam=lam, beta=beta, tangent=tang)
-                r = newton_solve(potential, mesh, solve, dict(data, contact=c_new), res.u, fixed,
-                                 target, scene.newton, force_scale=force_scale,
-                                 skip=~alive | (res.status != NewtonStatus.CONVERGED))
+                res, d_old, j, _ = state
+                d_new = contact.lagged(res.u, d_old)
+                r = newton(d_new, res.u, target, force_scale,
+                           ~alive | (res.status != NewtonStatus.CONVERGED))
                 r = r._replace(iterations=res.iterations + r.iterations,
                                halvings=res.halvings + r.halvings,
                                projected=res.projected + r.projected)
-                scale = jnp.maximum(jnp.max(jnp.abs(lam)), jnp.finfo(dtype).tiny)
-                change = jnp.max(jnp.abs(lam - c["lam"])) / scale
-                return r, c_new, j + 1, change
+                lam_new, lam_old = contact.normal_forces(d_new), contact.normal_forces(d_old)
+                scale = jnp.maximum(jnp.max(jnp.abs(lam_new)), jnp.finfo(dtype).tiny)
+                return r, d_new, j + 1, jnp.max(jnp.abs(lam_new - lam_old)) / scale
 
             # The first solve uses the lagged state of the previous step's solution.
-            lam, beta, tang = contact.lagged_friction(u, c0)
-            c1 = dict(c0, lam=lam, beta=beta, tangent=tang)
-            res = newton_solve(potential, mesh, solve, dict(data, contact=c1), u, fixed, target,
-                               scene.newton, force_scale=force_scale, skip=~alive)
-            state = lax.while_loop(
+            d1 = contact.lagged(u, data)
+            res = newton(d1, u, target, force_scale, ~alive)
+            res, data, n_solves, _ = lax.while_loop(
                 lambda st: (st[2] < scene.contact.friction_iterations)
                 & (st[0].status == NewtonStatus.CONVERGED) & (st[3] > scene.contact.friction_rtol),
-                lag, (res, c1, jnp.asarray(1, jnp.int32), jnp.asarray(jnp.inf, dtype)))
-            return state[0], (state[0], state[1], state[2])
+                lag, (res, d1, jnp.asarray(1, jnp.int32), jnp.asarray(jnp.inf, dtype)))
+            return res, data, n_solves
 
         def step(carry, xs):
             u, v, a, g_prev, w_pad, status, failed, k, ccarry = carry
@@ -358,14 +372,12 @@ def make_simulator(scene: Scene):
                 data.update(u_tilde=u_tilde, mass=mass, inertia_coef=jnp.asarray(coef, dtype))
             if contact is not None:
                 kappa, d_prev = ccarry
-                data["contact"] = dict(cdata0["contact"], kappa=kappa)
-            target = jnp.where(dirichlet, target, 0.0)
+                data["contact"] = dict(data["contact"], kappa=kappa)
+            target = full(jnp.where(dirichlet, target, 0.0))
             alive = status == NewtonStatus.CONVERGED
-            res, cres = solve_step(data, u, target, force_scale, alive)
+            res, data, n_solves = solve_step(data, u, target, force_scale, alive)
             ok = alive & (res.status == NewtonStatus.CONVERGED)
             u_new = jnp.where(ok, res.u, u)
-            if contact is not None:
-                data["contact"] = cres[1]
             if scene.inertia:
                 a_new = jnp.where(fixed & ~dirichlet, 0.0, coef * (u_new - u_tilde))
                 v_new = v + scene.dt * ((1.0 - _GAMMA) * a + _GAMMA * a_new)
@@ -373,29 +385,33 @@ def make_simulator(scene: Scene):
                 kinetic = 0.5 * jnp.sum(mass * v_new * v_new)
             else:
                 a_new, v_new, kinetic = a, v, jnp.zeros((), dtype)
-            g = jnp.where(ok, jnp.where(dirichlet, potential.gradient(u_new, data), 0.0), g_prev)
+            is_pad = full(dirichlet, False)
+            g = jnp.where(ok, jnp.where(is_pad, potential.gradient(u_new, data), 0.0), g_prev)
             # Work of the controlled DOFs on the body, trapezoid rule in time.
-            w_pad = w_pad + 0.5 * jnp.sum(jnp.where(dirichlet, (g + g_prev) * (u_new - u), 0.0))
+            w_pad = w_pad + 0.5 * jnp.sum(jnp.where(is_pad, (g + g_prev) * (u_new - u), 0.0))
             step_status = jnp.where(alive, res.status, status).astype(jnp.int32)
-            out = (reactions(g), elastic.energy(u_new, base), kinetic,
-                   jnp.dot(f, u_new) if scene.loads else jnp.zeros((), dtype), w_pad,
-                   u_new[record], res.iterations, step_status)
+            ub_new = u_new[:n1]
+            out = (reactions(g), elastic.energy(ub_new, base), kinetic,
+                   jnp.dot(f, ub_new) if scene.loads else jnp.zeros((), dtype), w_pad,
+                   ub_new[record], res.iterations, step_status)
             cout = ()
             if contact is not None:
-                o = contact.outputs(u_new, data["contact"])
+                o = contact.outputs(u_new, data)
                 ccarry = (contact.update_kappa(kappa, o["min_distance"], d_prev),
                           o["min_distance"])
                 cout = (o["force_normal"], o["force_tangential"], o["length"],
                         o["length"] * scene.material.thickness, o["min_distance"], kappa,
-                        jnp.where(alive, cres[2], 0))
+                        jnp.where(alive, n_solves, 0), o["object_energy"], o["pair_overflow"])
             return (u_new, v_new, a_new, g, w_pad, step_status,
                     jnp.where((failed < 0) & ~ok, k, failed), k + 1, ccarry), (out, cout)
 
         loads = load_path if scene.loads else jnp.zeros((n_steps, 0), dtype)
         carry, (out, cout) = lax.scan(step, carry0, (dirichlet_path, loads))
         u, v, _, _, _, status, failed, _, _ = carry
-        chist = ContactHistory(*cout, *cstart) if contact is not None else None
-        return History(u, v, *out, status, failed, chist)
+        chist = None
+        if contact is not None:
+            chist = ContactHistory(*cout, *cstart, u[n1:])
+        return History(u[:n1], v, *out, status, failed, chist)
 
     simulate.potential, simulate.contact = potential, contact
     return simulate

@@ -40,6 +40,7 @@ from __future__ import annotations
 import dataclasses
 import enum
 import functools
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -48,7 +49,8 @@ import numpy as np
 
 from fem_jax.mesh import StructuredMesh
 
-__all__ = ["SolveStatus", "solve_spd", "matvec", "block_layout"]
+__all__ = ["SolveStatus", "solve_spd", "matvec", "block_layout", "SpdFactors", "spd_factor",
+           "spd_apply"]
 
 
 class SolveStatus(enum.IntEnum):
@@ -257,6 +259,29 @@ def _refined_solve(mesh, layout, linvs, ws, refine, ke, springs, free, v):
     for _ in range(refine):
         x = x + _inverse(layout, linvs, ws, v - _apply(mesh, ke, springs, free, x))
     return x
+
+
+class SpdFactors(NamedTuple):
+    """Block Cholesky factors of the eliminated matrix of one design (:func:`spd_factor`)."""
+
+    linvs: jax.Array
+    ws: jax.Array
+    ok: jax.Array
+
+
+def spd_factor(mesh: StructuredMesh, element_matrices, free, spring_diag,
+               pivot_tol: float = 1e-14) -> SpdFactors:
+    """Factor ``F K F + (I - F)`` once (``free`` float ``[n_dofs]``, 1 on free DOFs) to apply
+    its inverse many times with :func:`spd_apply` (e.g. as a preconditioner)."""
+    layout = block_layout(mesh)
+    perm = jnp.asarray(layout.perm)
+    d, b = _assemble_blocks(layout, element_matrices, spring_diag[perm], free[perm])
+    return SpdFactors(*_factor(d, b, pivot_tol))
+
+
+def spd_apply(mesh: StructuredMesh, factors: SpdFactors, v):
+    """``(F K F + (I - F))^{-1} v`` from :func:`spd_factor` ``[n_dofs]``."""
+    return _inverse(block_layout(mesh), factors.linvs, factors.ws, v)
 
 
 def _forward(mesh, refine, rtol, pivot_tol, ke, free, rhs, springs):

@@ -66,6 +66,9 @@ class ContactModel:
       ccd_separation: the ``s`` of additive CCD.
       contact_pressure_rel: a pair is *in contact* where its barrier pressure exceeds this
         fraction of E (contact length and area count those pairs).
+      soft: a deformable object (:class:`~fem_jax.contact.soft.SoftDisc`) on its own mesh, or
+        ``None``.
+      pair_capacity: body-object segment pairs given Hessians per Newton iteration.
     """
 
     obstacles: tuple
@@ -81,6 +84,8 @@ class ContactModel:
     ccd_iterations: int = 32
     ccd_separation: float = 0.2
     contact_pressure_rel: float = 1e-3
+    soft: object = None
+    pair_capacity: int = 256
 
     def __post_init__(self):
         obstacles = tuple(self.obstacles)
@@ -105,6 +110,12 @@ class ContactModel:
         if not 0 < self.solid_threshold <= 1:
             raise ValueError(f"ContactModel: solid_threshold must lie in (0, 1], got "
                              f"{self.solid_threshold!r}")
+        if self.soft is not None and not hasattr(self.soft, "outline"):
+            raise ValueError(f"ContactModel: soft must be a SoftDisc, got "
+                             f"{type(self.soft).__name__}")
+        if self.pair_capacity < 1:
+            raise ValueError(f"ContactModel: pair_capacity must be >= 1, got "
+                             f"{self.pair_capacity!r}")
         if not 0 < self.ccd_separation < 1:
             raise ValueError(f"ContactModel: ccd_separation must lie in (0, 1), got "
                              f"{self.ccd_separation!r}")

@@ -1,0 +1,133 @@
+"""Contact cost and a fin-ray finger grasping the large rigid disc.
+
+The finger (SPEC "Grasping scenes": a top band in y in [0, 8], a tip pillar at x 46-49 down to
+y = -17.5, a lower flank from S following the large disc, ribs between) on the 100 x 52 mesh of
+the design domain [0, 50] x [-18, 8] (0.5 mm elements, 5200 elements), plane strain, E = 1.5 MPa,
+nu = 0.45, 20 mm thick. Pads: F at (0, 8) fixed, S at (0, -6) closing by ``delta_y`` towards the
+symmetry plane y = -18, then both pulled by ``delta_x`` along -x. Obstacles: the frictionless
+symmetry wall and the disc (centre (28, -18), diameter 35, mu = 0.5).
+
+Prints per case: compile time, warm run time, Newton iterations, time per Newton iteration
+(contact / no contact), contact force and pull force histories (to compare with SPEC's trial:
+contact from delta_y ~ 1 mm, 1.4 N pressed at 5 mm, pull resistance 0.4 N rising to 0.9 N),
+and batched throughput.
+
+Usage::
+
+    PYTHONPATH=. python benchmarks/contact_perf.py [--steps 10,10] [--batch 4] [--dhat 0.1]
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import argparse  # noqa: E402
+import datetime  # noqa: E402
+import platform  # noqa: E402
+import time  # noqa: E402
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+import shapely  # noqa: E402
+
+import fem_jax  # noqa: E402, F401
+from fem_jax.contact import ContactModel, Disc, Wall  # noqa: E402
+from fem_jax.materials import Material  # noqa: E402
+from fem_jax.mesh import StructuredMesh  # noqa: E402
+from fem_jax.simulate import Scene, make_simulator, pad_dirichlet  # noqa: E402
+from pdns_jax.geometry import rectangle_minus_discs  # noqa: E402
+from pdns_jax.phenotype import admissible_fraction  # noqa: E402
+
+DOMAIN = (0.0, 50.0, -18.0, 8.0)
+DISC = (28.0, -18.0, 17.5)
+F_NODE, S_NODE = (0.0, 8.0), (0.0, -6.0)
+
+
+def fin_ray_finger(mesh):
+    """Densities ``[52, 100]`` of a hand-made fin-ray finger (exact area fractions)."""
+    cx, cy, r = DISC
+    band = shapely.box(0.0, 5.5, 49.0, 8.0)
+    pillar = shapely.box(46.0, -17.5, 49.0, 8.0)
+    ang = np.radians(np.linspace(150.0, 20.0, 14))
+    arc = [(cx + 19.6 * np.cos(a), cy + 19.6 * np.sin(a)) for a in ang]
+    flank = shapely.LineString([S_NODE] + arc + [(47.0, -11.0)]).buffer(1.2)
+    ribs = [shapely.LineString([p, (p[0] + 3.0, 6.0)]).buffer(0.7) for p in arc[2::3]]
+    base = shapely.box(0.0, -7.5, 1.5, -4.5)
+    shape = shapely.union_all([band, pillar, flank, base, *ribs])
+    region = rectangle_minus_discs(DOMAIN, [DISC], clearance=0.5).intersection(
+        shapely.box(0.0, -17.5, 50.0, 8.0))
+    return admissible_fraction(mesh, shape.intersection(region))
+
+
+def grasp_scene(mesh, steps, contact, dhat_rel, delta_y=5.0, delta_x=10.0):
+    n_close, n_pull = steps
+    n = n_close + n_pull
+    tr = np.zeros((n, 2, 2))
+    s = np.arange(1, n + 1)
+    tr[:, 1, 1] = -delta_y * np.minimum(s / n_close, 1.0)
+    tr[:, :, 0] = -delta_x * np.clip((s - n_close) / max(n_pull, 1), 0.0, 1.0)[:, None]
+    pads = [mesh.nodes_near(F_NODE, 1.0), mesh.nodes_near(S_NODE, 1.0)]
+    dirichlet, pad, path = pad_dirichlet(mesh, pads, tr)
+    model = None
+    if contact:
+        model = ContactModel((Wall((0.0, 1.0), DOMAIN[2]), Disc(DISC[:2], DISC[2], mu=0.5)),
+                             dhat_rel=dhat_rel)
+    return Scene(mesh, dirichlet, pad, 2, Material(), contact=model), jnp.asarray(path)
+
+
+def _timed(fn, *args):
+    t = time.perf_counter()
+    out = jax.block_until_ready(fn(*args))
+    t1 = time.perf_counter()
+    out = jax.block_until_ready(fn(*args))
+    return out, t1 - t, time.perf_counter() - t1
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--steps", default="10,10", help="closure,pull load steps")
+    ap.add_argument("--batch", type=int, default=4)
+    ap.add_argument("--dhat", type=float, default=0.1, help="dhat relative to the element size")
+    args = ap.parse_args()
+    steps = tuple(int(s) for s in args.steps.split(","))
+    mesh = StructuredMesh(100, 52, 50.0, 26.0, 0.0, -18.0)
+    rho = jnp.asarray(fin_ray_finger(mesh))
+    print(f"# {datetime.date.today()} {platform.machine()} {os.cpu_count()} cores, "
+          f"load {os.getloadavg()[0]:.1f}; finger volume fraction {float(rho.mean()):.3f}, "
+          f"steps {steps}, dhat_rel {args.dhat}")
+    results = {}
+    for contact in (False, True):
+        scene, path = grasp_scene(mesh, steps, contact, args.dhat)
+        sim = jax.jit(make_simulator(scene))
+        hist, t_first, t_warm = _timed(sim, rho, path)
+        iters = int(np.sum(hist.iterations))
+        results[contact] = t_warm / iters
+        print(f"contact={contact}: status {int(hist.status)} (failed step "
+              f"{int(hist.failed_step)}), compile+run {t_first:.1f} s, run {t_warm:.2f} s, "
+              f"{iters} Newton iterations ({t_warm / iters * 1e3:.1f} ms each), per step "
+              f"{np.asarray(hist.iterations).tolist()}")
+        if contact:
+            c = hist.contact
+            print("  step  delta_y  delta_x  contact_N  pull_N  length_mm  min_dist  kappa  lag")
+            for k in range(path.shape[0]):
+                dy = -float(path[k, 2 * scene.mesh.nearest_node(S_NODE) + 1])
+                dx = -float(path[k, 2 * scene.mesh.nearest_node(S_NODE)])
+                fn = float(jnp.linalg.norm(c.force_normal[k]))
+                pull = -float(jnp.sum(hist.reactions[k, :, 0]))
+                print(f"  {k:4d} {dy:8.2f} {dx:8.2f} {fn:10.3f} {pull:7.3f} "
+                      f"{float(c.length[k]):10.2f} {float(c.min_distance[k]):9.2e} "
+                      f"{float(c.kappa[k]):6.0f} {int(c.friction_updates[k]):4d}")
+            batch = jnp.stack([rho] * args.batch)
+            vsim = jax.jit(jax.vmap(sim, (0, None)))
+            hb, tb_first, tb_warm = _timed(vsim, batch, path)
+            print(f"  batch {args.batch}: compile+run {tb_first:.1f} s, run {tb_warm:.2f} s "
+                  f"({tb_warm / args.batch:.2f} s per design), statuses "
+                  f"{np.asarray(hb.status).tolist()}")
+    print(f"time per Newton iteration, contact / no contact: {results[True] / results[False]:.2f}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,182 @@
+"""Everything the simulator needs of contact, behind one object (:class:`ContactLayer`).
+
+A scene's :class:`~fem_jax.contact.ContactModel` becomes: the terms of the incremental
+potential (the rigid-obstacle term on the body; with a deformable object, its elastic energy
+and the body-object contact term, the body's own terms acting on the first block of ``u``),
+the DOF layout (``u = [u_body, u_object]``), the linear solver (the body's block Cholesky, or
+PCG over both bodies), the per-design contact data, the start-configuration check, the lagged
+friction update and the per-step outputs.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from fem_jax.contact.soft import SoftContactTerm
+from fem_jax.contact.surface import staircase_surface
+from fem_jax.contact.term import ContactModel, ContactTerm
+from fem_jax.coupled import OnBody, TwoBodySystem, coupled_solve
+from fem_jax.hyperelastic import ElasticTerm, VoidModel
+from fem_jax.mesh import StructuredMesh
+
+__all__ = ["ContactLayer"]
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class ContactLayer:
+    """Contact of one scene (static). Build with :meth:`create`.
+
+    Attributes:
+      model: the scene's contact options.
+      rigid: the rigid-obstacle term (acts on the body's DOFs).
+      soft: the body-object contact term, or ``None`` without a deformable object.
+      system: the :class:`~fem_jax.coupled.TwoBodySystem` with a deformable object, else
+        ``None``.
+      object_elastic: the object's elastic term, or ``None``.
+    """
+
+    model: ContactModel
+    mesh: StructuredMesh
+    rigid: ContactTerm
+    soft: SoftContactTerm | None
+    system: TwoBodySystem | None
+    object_elastic: ElasticTerm | None
+
+    @classmethod
+    def create(cls, mesh, model: ContactModel, material, coords=None):
+        rigid = ContactTerm.create(mesh, model, material, coords)
+        if model.soft is None:
+            return cls(model, mesh, rigid, None, None, None)
+        obj = model.soft
+        system = TwoBodySystem(mesh, obj.mesh)
+        elastic = ElasticTerm.create(obj.mesh, obj.material, VoidModel(), obj.coords)
+        soft = SoftContactTerm.create(mesh, obj, model, material, model.pair_capacity)
+        return cls(model, mesh, rigid, soft, system, elastic)
+
+    # --- layout ----------------------------------------------------------------------------
+
+    @property
+    def n_object_dofs(self) -> int:
+        return 0 if self.system is None else self.system.other.n_dofs
+
+    @property
+    def solver_mesh(self):
+        """What Newton assembles on: the body's mesh, or the two-body system."""
+        return self.mesh if self.system is None else self.system
+
+    def linear_solve(self, default):
+        if self.system is None:
+            return default
+        return coupled_solve
+
+    def object_fixed(self) -> np.ndarray:
+        """Held DOFs of the object, bool ``[n_object_dofs]``."""
+        return np.zeros(0, bool) if self.soft is None else self.soft.obj.dirichlet()
+
+    def terms(self, body_terms):
+        """All terms over the full ``u``: the body's (``body_terms``), the rigid contact term,
+        and with a deformable object its elastic term and the body-object contact."""
+        if self.system is None:
+            return [*body_terms, self.rigid]
+        wrap = [OnBody(t, self.system, True) for t in (*body_terms, self.rigid)]
+        obj = OnBody(self.object_elastic, self.system, False,
+                     (("densities", "object_densities"),))
+        return [*wrap, obj, self.soft]
+
+    # --- per-design data -------------------------------------------------------------------
+
+    def init_data(self, densities, u0, dtype):
+        """Contact data of a design at rest and the start check.
+
+        Returns ``(data, overflow, ok, start)``: the keys to merge into the potential's data,
+        the surface overflow flag, whether the start configuration is intersection-free, and
+        ``(segments, start_segment, start_pair, start_distance)``.
+        """
+        rigid = self.rigid
+        surf = staircase_surface(self.mesh, densities, rigid.capacity,
+                                 self.model.solid_threshold)
+        k = rigid.n_pairs
+        c = {"element": surf.element, "local": surf.local, "length": surf.length,
+             "mask": surf.mask, "kappa": jnp.asarray(rigid.kappa_min, dtype),
+             "lam": jnp.zeros((rigid.capacity, k), dtype),
+             "beta": jnp.zeros((rigid.capacity, k), dtype),
+             "tangent": jnp.zeros((rigid.capacity, k, 2), dtype), "u_ref": u0}
+        ok, seg, pair, dist = rigid.start_check(c)
+        data = {"contact": c}
+        if self.soft is not None:
+            shape = (rigid.capacity, self.soft.n_obj_segments, 4)
+            data["soft"] = {"lam": jnp.zeros(shape, dtype), "beta": jnp.zeros(shape, dtype),
+                            "tangent": jnp.zeros(shape + (2,), dtype)}
+            data["object_densities"] = jnp.ones(self.soft.obj.mesh.shape, dtype)
+            s_ok, s_dist = self.soft.start_check(c)
+            first = s_dist < dist
+            seg = jnp.where(first, -1, seg)
+            pair = jnp.where(first, -1, pair)
+            dist = jnp.minimum(dist, s_dist)
+            ok = ok & s_ok
+        return data, surf.overflow, ok, (surf.count, seg, pair, dist)
+
+    def _body(self, u):
+        return u[: self.mesh.n_dofs]
+
+    def barrier_gradient(self, u, data):
+        """Barrier gradient at ``kappa = 1`` over the full ``u`` (IPC's initial stiffness)."""
+        g = self.rigid.barrier_gradient(self._body(u), data)
+        if self.soft is None:
+            return g
+        c = dict(data["contact"], kappa=jnp.ones((), u.dtype))
+        s = {k: jnp.zeros_like(v) for k, v in data["soft"].items()}
+        g_soft = jax.grad(self.soft.energy)(u, dict(data, contact=c, soft=s))
+        return jnp.concatenate([g, jnp.zeros(self.n_object_dofs, u.dtype)]) + g_soft
+
+    def lagged(self, u, data):
+        """Data with the friction state frozen at ``u``."""
+        c = data["contact"]
+        lam, beta, tang = self.rigid.lagged_friction(self._body(u), c)
+        out = dict(data, contact=dict(c, lam=lam, beta=beta, tangent=tang))
+        if self.soft is not None and self.soft.frictional:
+            lam_s, beta_s, tang_s = self.soft.lagged_friction(u, c)
+            out["soft"] = {"lam": lam_s, "beta": beta_s, "tangent": tang_s}
+        return out
+
+    @staticmethod
+    def normal_forces(data):
+        """The lagged normal forces (to test whether the lagged state stopped changing)."""
+        lam = data["contact"]["lam"]
+        if "soft" in data:
+            return jnp.concatenate([lam.reshape(-1), data["soft"]["lam"].reshape(-1)])
+        return lam.reshape(-1)
+
+    def outputs(self, u, data):
+        """Per-step outputs (see :class:`~fem_jax.simulate.ContactHistory`)."""
+        o = self.rigid.outputs(self._body(u), data["contact"])
+        if self.soft is None:
+            zero = jnp.zeros((), u.dtype)
+            return dict(o, object_energy=zero, pair_overflow=jnp.zeros((), jnp.int32))
+        s = self.soft.outputs(u, data)
+        obj_u = u[self.mesh.n_dofs:]
+        return {"force_normal": o["force_normal"] + s["force_normal"],
+                "force_tangential": o["force_tangential"] + s["force_tangential"],
+                "length": o["length"] + s["length"],
+                "min_distance": jnp.minimum(o["min_distance"], s["min_distance"]),
+                "object_energy": self.object_elastic.energy(
+                    obj_u, {"densities": data["object_densities"]}),
+                "pair_overflow": self.soft.overflow(u, data["contact"])}
+
+    def update_kappa(self, kappa, d_min, d_prev):
+        return self.rigid.update_kappa(kappa, d_min, d_prev)
+
+    def initial_kappa(self, g_energy, g_barrier, free):
+        return self.rigid.initial_kappa(g_energy, g_barrier, free)
+
+    @property
+    def kappa_min(self) -> float:
+        return self.rigid.kappa_min
+
+    @property
+    def frictional(self) -> bool:
+        return self.model.frictional or (self.soft is not None and self.soft.frictional)

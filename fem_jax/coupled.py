@@ -1,0 +1,160 @@
+"""Two deformable bodies in one Newton solve: the DOF layout, body terms, the coupled solve.
+
+The body of the design (on the structured background mesh) and a deformable object (on its own
+mapped structured mesh) share one displacement vector ``u = [u_body (n1), u_object (n2)]``
+(mm). Their elements are numbered body first, so element matrices are ``[n_el1 + n_el2, 8,
+8]``; contact between the bodies adds 16 x 16 coupling blocks
+(:class:`~fem_jax.potential.CoupledHessian`).
+
+Linear solve (:func:`coupled_solve`): preconditioned conjugate gradients on the eliminated
+system, preconditioned by each body's own exact block-Cholesky factorisation (the element
+matrices of the body, contact diagonal blocks included). The preconditioned operator is the
+identity plus a term of the rank of the coupling, so CG converges in at most ``rank + 1``
+iterations, in practice far fewer; the solve is exact to ``rtol`` (1e-10 relative residual by
+default) or reports ``INACCURATE``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from functools import cached_property
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from fem_jax.mesh import StructuredMesh
+from fem_jax.potential import CoupledHessian
+from fem_jax.solvers import SolveStatus, matvec, spd_apply, spd_factor
+
+__all__ = ["TwoBodySystem", "OnBody", "coupled_solve"]
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class TwoBodySystem:
+    """DOF and element layout of two bodies (static). Stands in for the mesh in Newton."""
+
+    body: StructuredMesh
+    other: StructuredMesh
+
+    @property
+    def n_dofs(self) -> int:
+        return self.body.n_dofs + self.other.n_dofs
+
+    @property
+    def n_elements(self) -> int:
+        return self.body.n_elements + self.other.n_elements
+
+    @cached_property
+    def element_dofs(self) -> np.ndarray:
+        return np.concatenate([self.body.element_dofs,
+                               self.other.element_dofs + self.body.n_dofs]).astype(np.int32)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class OnBody:
+    """A one-body term acting on one body of a :class:`TwoBodySystem`.
+
+    The term sees ``u[dof_offset : dof_offset + n_dofs]`` and ``data`` with the keys in
+    ``rename`` mapped (e.g. ``{"densities": "object_densities"}``); its element Hessians are
+    placed at its body's element rows.
+    """
+
+    term: object
+    system: TwoBodySystem
+    first: bool
+    rename: tuple = ()
+
+    def _slice(self, u):
+        n1 = self.system.body.n_dofs
+        return u[:n1] if self.first else u[n1:]
+
+    def _data(self, data):
+        if not self.rename:
+            return data
+        out = dict(data)
+        for mine, theirs in self.rename:
+            out[mine] = data[theirs]
+        return out
+
+    def energy(self, u, data):
+        return self.term.energy(self._slice(u), self._data(data))
+
+    def element_hessians(self, u, data):
+        ke = self.term.element_hessians(self._slice(u), self._data(data))
+        other = self.system.other if self.first else self.system.body
+        pad = jnp.zeros((other.n_elements, 8, 8), ke.dtype)
+        return jnp.concatenate([ke, pad] if self.first else [pad, ke])
+
+    def max_step(self, u, du, data):
+        if not hasattr(self.term, "max_step"):
+            return jnp.ones((), u.dtype)
+        return self.term.max_step(self._slice(u), self._slice(du), self._data(data))
+
+
+def _coupled_matvec(system, hess: CoupledHessian, springs, x):
+    el = hess.elements + hess.contact
+    y = jnp.concatenate([
+        matvec(system.body, el[: system.body.n_elements], x[: system.body.n_dofs]),
+        matvec(system.other, el[system.body.n_elements:], x[system.body.n_dofs:])])
+    xp = x[hess.pair_dofs]  # [P, 16]
+    y = y.at[hess.pair_dofs.reshape(-1)].add(jnp.einsum("pij,pj->pi", hess.pairs, xp).reshape(-1))
+    return y + springs * x
+
+
+def coupled_solve(system: TwoBodySystem, hess, fixed, rhs, spring_diag, *, rtol=1e-10,
+                  max_iters=400):
+    """Solve ``K x = rhs`` on free DOFs, ``x = rhs`` on ``fixed`` (the contract of
+    :func:`fem_jax.solvers.solve_spd`) for a two-body :class:`CoupledHessian` by PCG.
+
+    Returns ``(x, status)``: ``NOT_POSITIVE_DEFINITE`` if a body's factorisation fails or CG
+    meets a non-positive curvature, ``INACCURATE`` if the relative residual is above ``rtol``
+    after ``max_iters`` iterations.
+    """
+    if not isinstance(hess, CoupledHessian):
+        hess = CoupledHessian(hess, jnp.zeros_like(hess), jnp.zeros((0, 16, 16), hess.dtype),
+                              jnp.zeros((0, 16), jnp.int32))
+    n1, e1 = system.body.n_dofs, system.body.n_elements
+    free = 1.0 - fixed.astype(rhs.dtype)
+    el = hess.elements + hess.contact
+    f1 = spd_factor(system.body, el[:e1], free[:n1], spring_diag[:n1])
+    f2 = spd_factor(system.other, el[e1:], free[n1:], spring_diag[n1:])
+
+    def op(x):  # eliminated operator F K F + (I - F)
+        return free * _coupled_matvec(system, hess, spring_diag, free * x) + (1.0 - free) * x
+
+    def precond(r):
+        return jnp.concatenate([spd_apply(system.body, f1, r[:n1]),
+                                spd_apply(system.other, f2, r[n1:])])
+
+    fixed_f = 1.0 - free
+    b = free * (rhs - _coupled_matvec(system, hess, spring_diag, fixed_f * rhs)) + fixed_f * rhs
+    bnorm = jnp.maximum(jnp.linalg.norm(b), jnp.finfo(b.dtype).tiny)
+    x0 = precond(b)
+    r0 = b - op(x0)
+    z0 = precond(r0)
+
+    def cond(s):
+        _, r, _, _, k, ok = s
+        return (jnp.linalg.norm(r) > rtol * bnorm) & (k < max_iters) & ok
+
+    def body(s):
+        x, r, z, p, k, ok = s
+        ap = op(p)
+        rz = jnp.dot(r, z)
+        pap = jnp.dot(p, ap)
+        ok = ok & (pap > 0)
+        alpha = rz / jnp.where(pap > 0, pap, 1.0)
+        x = x + alpha * p
+        r_new = r - alpha * ap
+        z_new = precond(r_new)
+        beta = jnp.dot(r_new, z_new) / jnp.where(rz != 0, rz, 1.0)
+        return x, r_new, z_new, z_new + beta * p, k + 1, ok
+
+    ok0 = f1.ok & f2.ok
+    x, r, _, _, _, ok = jax.lax.while_loop(cond, body, (x0, r0, z0, z0, 0, ok0))
+    ok = ok & jnp.all(jnp.isfinite(x))
+    accurate = jnp.linalg.norm(r) <= rtol * bnorm
+    status = jnp.where(ok, jnp.where(accurate, SolveStatus.OK, SolveStatus.INACCURATE),
+                       SolveStatus.NOT_POSITIVE_DEFINITE).astype(jnp.int32)
+    return jnp.where(ok, x, 0.0), status

@@ -1,0 +1,107 @@
+"""A deformable object on its own mesh: two-body Hertz, a 50 % squeeze, the coupled solve."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from fem_jax.contact import ContactModel, Wall
+from fem_jax.contact.soft import SoftDisc
+from fem_jax.coupled import coupled_solve
+from fem_jax.materials import Material
+from fem_jax.mesh import StructuredMesh
+from fem_jax.newton import NewtonStatus
+from fem_jax.simulate import Scene, make_simulator, pad_dirichlet
+
+BODY = Material(E=1.5, nu=0.45, thickness=1.0)
+SOFT = Material(E=0.5, nu=0.45, thickness=1.0)
+FAR_WALL = Wall((0.0, 1.0), -100.0)
+
+
+def _squeeze(h, m, R, delta, n, mu=0.0, gap_rel=0.05):
+    """A block (8 x 3 mm, elements h) lowered by ``delta`` onto a soft half-disc below it."""
+    mesh = StructuredMesh(int(round(8.0 / h)), int(round(3.0 / h)), 8.0, 3.0, -4.0, 0.0)
+    disc = SoftDisc((0.0, -R - gap_rel * h), R, SOFT, n_radial=m, mu=mu)
+    tr = np.zeros((n, 1, 2))
+    tr[:, 0, 1] = -np.linspace(0.0, delta, n + 1)[1:]
+    dirichlet, pad, path = pad_dirichlet(mesh, [mesh.edge_nodes("top")], tr)
+    scene = Scene(mesh, dirichlet, pad, 1, BODY,
+                  contact=ContactModel((FAR_WALL,), soft=disc))
+    sim = make_simulator(scene)
+    hist = jax.jit(sim)(jnp.ones(mesh.shape), jnp.asarray(path))
+    assert all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree_util.tree_leaves(hist))
+    return mesh, sim, hist
+
+
+def test_two_body_hertz_width_converges():
+    """A soft half-disc (E/3) pressed by an elastic block: contact half-width against Hertz
+    for two elastic cylinders-on-plane, ``1/E* = (1 - nu^2) (1/E1 + 1/E2)`` (measured -16.5 %,
+    -5.7 %, -0.2 % at block elements 0.5, 0.25, 0.125 mm); the object carries what the pad
+    pushes."""
+    e_star = 1.0 / ((1 - 0.45 ** 2) * (1 / BODY.E + 1 / SOFT.E))
+    errs = []
+    for h, m in ((0.5, 16), (0.25, 32)):
+        _, _, hist = _squeeze(h, m, 10.0, 0.25, 4)
+        assert int(hist.status) == NewtonStatus.CONVERGED
+        c = hist.contact
+        assert np.all(np.asarray(c.min_distance) > 0)
+        p = -float(hist.reactions[-1, 0, 1])
+        np.testing.assert_allclose(float(c.force_normal[-1, 1]), -p, rtol=1e-6)
+        a_hertz = np.sqrt(4.0 * p * 10.0 / (np.pi * e_star))
+        errs.append(float(c.length[-1]) / 2.0 / a_hertz - 1.0)
+    assert abs(errs[1]) < 0.1 and abs(errs[1]) < 0.6 * abs(errs[0]), errs
+
+
+def test_soft_disc_squeezed_to_half_its_radius_and_coupled_solve_is_exact():
+    """Hard case: a frictional soft disc (R = 5 mm) squeezed by 2.5 mm: every step converges,
+    nothing interpenetrates, the object's strain energy grows. Then the PCG two-body solve on
+    the final tangent against a dense direct solve: relative residual <= 1e-10."""
+    mesh, sim, hist = _squeeze(0.5, 10, 5.0, 2.5, 8, mu=0.5)
+    assert int(hist.status) == NewtonStatus.CONVERGED
+    c = hist.contact
+    assert np.all(np.asarray(c.min_distance) > 0)
+    assert np.all(np.diff(np.asarray(c.object_energy)) > 0)
+    assert -float(hist.reactions[-1, 0, 1]) > 1.0
+    # The tangent at the end of the squeeze (contact active over ~4 mm).
+    layer = sim.contact
+    u = jnp.concatenate([hist.u, c.object_u])
+
+    @jax.jit
+    def tangent(u, kappa):
+        data, _, _, _ = layer.init_data(jnp.ones(mesh.shape), jnp.zeros_like(u), u.dtype)
+        data = layer.lagged(u, dict(data, densities=jnp.ones(mesh.shape),
+                                    contact=dict(data["contact"], kappa=kappa, u_ref=u)))
+        return sim.potential.element_hessians(u, data)
+
+    hess = tangent(u, c.kappa[-1])
+    system = layer.system
+    n = system.n_dofs
+    K = np.zeros((n, n))
+    ed = np.asarray(system.element_dofs)
+    el = np.asarray(hess.elements + hess.contact)
+    for e in range(ed.shape[0]):
+        K[np.ix_(ed[e], ed[e])] += el[e]
+    pd, pm = np.asarray(hess.pair_dofs), np.asarray(hess.pairs)
+    for p in range(pd.shape[0]):
+        K[np.ix_(pd[p], pd[p])] += pm[p]
+    assert np.abs(pm).max() > 0  # the bodies are coupled
+    pad_dofs = np.isin(np.arange(mesh.n_dofs), StructuredMesh.dofs(mesh.edge_nodes("top")))
+    fixed = np.concatenate([pad_dofs, layer.object_fixed()])
+    rng = np.random.default_rng(0)
+    rhs = np.where(fixed, 0.0, rng.normal(size=n))
+    x, status = jax.jit(lambda: coupled_solve(system, hess, jnp.asarray(fixed), jnp.asarray(rhs),
+                                              jnp.zeros(n)))()
+    assert int(status) == 0
+    free = ~fixed
+    x_ref = np.zeros(n)
+    x_ref[free] = np.linalg.solve(K[np.ix_(free, free)], rhs[free])
+    res = np.linalg.norm(K[np.ix_(free, free)] @ np.asarray(x)[free] - rhs[free])
+    assert res <= 1e-10 * np.linalg.norm(rhs[free])
+    np.testing.assert_allclose(np.asarray(x), x_ref, rtol=1e-7, atol=1e-9 * np.abs(x_ref).max())
+
+
+def test_soft_object_start_intersecting():
+    """A soft disc overlapping the body at rest is refused, with its distance."""
+    _, _, hist = _squeeze(0.5, 8, 5.0, 0.1, 1, gap_rel=-0.5)
+    assert int(hist.status) == NewtonStatus.START_INTERSECTING
+    assert float(hist.contact.start_distance) <= 0
+    assert int(hist.contact.start_segment) == -1
