@@ -10,11 +10,17 @@
 * ``solve``: one Newton solve of a 100 x 50 Q4 plane-strain cantilever (small and large
   deflection): warm time and iterations, and the per-iteration linear solve of the assembled
   tangent with the block Cholesky against scipy ``spsolve`` (SuperLU).
+* ``contact``: the fin-ray finger of ``benchmarks/contact_perf.py`` grasping the rigid disc
+  (closure then pull): pressing force at the end of the closure and pull force at the end of
+  the pull against a reference with small dhat and eps_v and many steps, for one setting
+  changed at a time (dhat, kappa, eps_v, load steps, friction updates); warm wall time.
 
 Usage::
 
     PYTHONPATH=. python benchmarks/accuracy_vs_time.py --cook 8,16,32,64 \
         --elastica 100x2,200x4,400x8,800x16 --solve
+    PYTHONPATH=. python benchmarks/accuracy_vs_time.py --cook "" --elastica "" --contact \
+        --contact-plot docs/img/contact_accuracy.png
 
 OpenBLAS threads are pinned to 1 unless OPENBLAS_NUM_THREADS is set (small dense LAPACK
 calls slow down badly with a thread pool on a shared machine).
@@ -292,6 +298,73 @@ def bench_finger(levels, ref_level, batch, plot):
         print(f"\nplot written to {plot}")
 
 
+CONTACT_DEFAULT = {"dhat_rel": 0.1, "kappa_pressure": 0.1, "eps_v_rel": 0.01, "steps": (10, 10),
+                   "friction_iterations": 3}
+CONTACT_REFERENCE = {"dhat_rel": 0.05, "kappa_pressure": 0.1, "eps_v_rel": 1e-3,
+                     "steps": (20, 20), "friction_iterations": 5}
+CONTACT_VARIANTS = [("default", {}), ("dhat_rel", {"dhat_rel": 0.2}),
+                    ("dhat_rel", {"dhat_rel": 0.05}), ("kappa_pressure", {"kappa_pressure": 0.01}),
+                    ("kappa_pressure", {"kappa_pressure": 1.0}), ("eps_v_rel", {"eps_v_rel": 0.1}),
+                    ("eps_v_rel", {"eps_v_rel": 1e-3}), ("steps", {"steps": (5, 5)}),
+                    ("steps", {"steps": (20, 20)}), ("friction_iterations",
+                                                     {"friction_iterations": 1})]
+
+
+def contact_run(settings):
+    """``(pressing force, pull force, Newton iterations, first, warm seconds)`` of one grasp."""
+    from benchmarks.contact_perf import fin_ray_finger, grasp_scene
+
+    mesh = StructuredMesh(100, 52, 50.0, 26.0, 0.0, -18.0)
+    rho = jnp.asarray(fin_ray_finger(mesh))
+    opts = dict(settings)
+    steps, dhat = opts.pop("steps"), opts.pop("dhat_rel")
+    scene, path = grasp_scene(mesh, steps, "rigid", dhat, **opts)
+    hist, t_first, t_warm = _timed(jax.jit(make_simulator(scene)), rho, path)
+    assert int(hist.status) == 0, int(hist.status)
+    press = float(jnp.linalg.norm(hist.contact.force_normal[steps[0] - 1]))
+    pull = -float(jnp.sum(hist.reactions[-1, :, 0]))
+    return press, pull, int(jnp.sum(hist.iterations)), t_first, t_warm
+
+
+def bench_contact(plot):
+    print("\n## Contact settings: fin-ray finger on the rigid disc (closure 5 mm, pull 10 mm)")
+    ref = contact_run(CONTACT_REFERENCE)
+    print(f"reference {CONTACT_REFERENCE}: pressing {ref[0]:.4f} N, pull {ref[1]:.4f} N, "
+          f"{ref[2]} its, warm {ref[4]:.1f} s")
+    print("| changed | value | pressing (N) | error | pull (N) | error | Newton its | warm (s) |")
+    print("|---|---|---:|---:|---:|---:|---:|---:|")
+    rows = []
+    for name, change in CONTACT_VARIANTS:
+        settings = dict(CONTACT_DEFAULT, **change)
+        press, pull, its, _, t_warm = contact_run(settings)
+        e_press, e_pull = abs(press / ref[0] - 1), abs(pull / ref[1] - 1)
+        value = change.get(name, "") if change else ""
+        rows.append((name, value, e_press, e_pull, t_warm))
+        print(f"| {name} | {value} | {press:.4f} | {e_press:.2%} | {pull:.4f} | {e_pull:.2%} | "
+              f"{its} | {t_warm:.1f} |", flush=True)
+    if plot:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, ax = plt.subplots(figsize=(6.5, 4.5))
+        for name, value, e_press, e_pull, t in rows:
+            ax.loglog(t, max(e_pull, 1e-5), "o", color="C0")
+            ax.loglog(t, max(e_press, 1e-5), "s", color="C1")
+            ax.annotate(f"{name} {value}", (t, max(e_pull, 1e-5)), textcoords="offset points",
+                        xytext=(4, 4), fontsize=7)
+        ax.plot([], [], "o", color="C0", label="pull force")
+        ax.plot([], [], "s", color="C1", label="pressing force")
+        ax.legend(fontsize=8)
+        ax.set_xlabel("warm wall time (s)")
+        ax.set_ylabel("relative error against the reference")
+        ax.set_title("Fin-ray grasp: contact settings, error against time")
+        fig.tight_layout()
+        fig.savefig(plot, dpi=120)
+        print(f"\nplot written to {plot}")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cook", default="8,16,32", help="Cook mesh sizes n (n x n)")
@@ -305,6 +378,8 @@ def main():
     ap.add_argument("--finger-ref", type=int, default=140, help="reference mesh nelx")
     ap.add_argument("--batch", type=int, default=0, help="finger batch size at the finest level")
     ap.add_argument("--plot", default="", help="PNG path for the finger error-vs-time plot")
+    ap.add_argument("--contact", action="store_true", help="contact settings on the grasp")
+    ap.add_argument("--contact-plot", default="", help="PNG path for the contact plot")
     args = ap.parse_args()
     load = os.getloadavg()
     print(f"# accuracy_vs_time  {datetime.datetime.now(datetime.UTC):%Y-%m-%d %H:%M} UTC"
@@ -320,6 +395,8 @@ def main():
     if args.finger:
         bench_finger([int(v) for v in args.finger.split(",")], args.finger_ref, args.batch,
                      args.plot)
+    if args.contact:
+        bench_contact(args.contact_plot)
     print(f"\nload at end {os.getloadavg()[0]:.1f}")
 
 

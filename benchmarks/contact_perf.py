@@ -5,7 +5,8 @@ y = -17.5, a lower flank from S following the large disc, ribs between) on the 1
 the design domain [0, 50] x [-18, 8] (0.5 mm elements, 5200 elements), plane strain, E = 1.5 MPa,
 nu = 0.45, 20 mm thick. Pads: F at (0, 8) fixed, S at (0, -6) closing by ``delta_y`` towards the
 symmetry plane y = -18, then both pulled by ``delta_x`` along -x. Obstacles: the frictionless
-symmetry wall and the disc (centre (28, -18), diameter 35, mu = 0.5).
+symmetry wall and the disc (centre (28, -18), diameter 35, mu = 0.5), rigid or soft (E/3 on
+its own mapped half-disc mesh, ``--radial`` elements across the radius).
 
 Prints per case: compile time, warm run time, Newton iterations, time per Newton iteration
 (contact / no contact), contact force and pull force histories (to compare with SPEC's trial:
@@ -14,7 +15,8 @@ and batched throughput.
 
 Usage::
 
-    PYTHONPATH=. python benchmarks/contact_perf.py [--steps 10,10] [--batch 4] [--dhat 0.1]
+    PYTHONPATH=. python benchmarks/contact_perf.py [--steps 10,10] [--batch 4] [--dhat 0.1] \
+        [--cases none,rigid,soft] [--radial 16]
 """
 
 from __future__ import annotations
@@ -35,6 +37,7 @@ import shapely  # noqa: E402
 
 import fem_jax  # noqa: E402, F401
 from fem_jax.contact import ContactModel, Disc, Wall  # noqa: E402
+from fem_jax.contact.soft import SoftDisc  # noqa: E402
 from fem_jax.materials import Material  # noqa: E402
 from fem_jax.mesh import StructuredMesh  # noqa: E402
 from fem_jax.simulate import Scene, make_simulator, pad_dirichlet  # noqa: E402
@@ -62,7 +65,9 @@ def fin_ray_finger(mesh):
     return admissible_fraction(mesh, shape.intersection(region))
 
 
-def grasp_scene(mesh, steps, contact, dhat_rel, delta_y=5.0, delta_x=10.0):
+def grasp_scene(mesh, steps, contact, dhat_rel, radial=16, delta_y=5.0, delta_x=10.0,
+                **options):
+    """``contact``: ``None``, ``"rigid"`` or ``"soft"``; ``options`` go to ContactModel."""
     n_close, n_pull = steps
     n = n_close + n_pull
     tr = np.zeros((n, 2, 2))
@@ -71,10 +76,14 @@ def grasp_scene(mesh, steps, contact, dhat_rel, delta_y=5.0, delta_x=10.0):
     tr[:, :, 0] = -delta_x * np.clip((s - n_close) / max(n_pull, 1), 0.0, 1.0)[:, None]
     pads = [mesh.nodes_near(F_NODE, 1.0), mesh.nodes_near(S_NODE, 1.0)]
     dirichlet, pad, path = pad_dirichlet(mesh, pads, tr)
+    wall = Wall((0.0, 1.0), DOMAIN[2])
     model = None
-    if contact:
-        model = ContactModel((Wall((0.0, 1.0), DOMAIN[2]), Disc(DISC[:2], DISC[2], mu=0.5)),
-                             dhat_rel=dhat_rel)
+    if contact == "rigid":
+        model = ContactModel((wall, Disc(DISC[:2], DISC[2], mu=0.5)), dhat_rel=dhat_rel,
+                             **options)
+    elif contact == "soft":
+        soft = SoftDisc(DISC[:2], DISC[2], Material(E=0.5), n_radial=radial, mu=0.5)
+        model = ContactModel((wall,), dhat_rel=dhat_rel, soft=soft, **options)
     return Scene(mesh, dirichlet, pad, 2, Material(), contact=model), jnp.asarray(path)
 
 
@@ -91,6 +100,8 @@ def main():
     ap.add_argument("--steps", default="10,10", help="closure,pull load steps")
     ap.add_argument("--batch", type=int, default=4)
     ap.add_argument("--dhat", type=float, default=0.1, help="dhat relative to the element size")
+    ap.add_argument("--cases", default="none,rigid,soft")
+    ap.add_argument("--radial", type=int, default=16, help="soft disc: elements per radius")
     args = ap.parse_args()
     steps = tuple(int(s) for s in args.steps.split(","))
     mesh = StructuredMesh(100, 52, 50.0, 26.0, 0.0, -18.0)
@@ -99,8 +110,9 @@ def main():
           f"load {os.getloadavg()[0]:.1f}; finger volume fraction {float(rho.mean()):.3f}, "
           f"steps {steps}, dhat_rel {args.dhat}")
     results = {}
-    for contact in (False, True):
-        scene, path = grasp_scene(mesh, steps, contact, args.dhat)
+    for contact in args.cases.split(","):
+        scene, path = grasp_scene(mesh, steps, None if contact == "none" else contact,
+                                  args.dhat, args.radial)
         sim = jax.jit(make_simulator(scene))
         hist, t_first, t_warm = _timed(sim, rho, path)
         iters = int(np.sum(hist.iterations))
@@ -109,9 +121,10 @@ def main():
               f"{int(hist.failed_step)}), compile+run {t_first:.1f} s, run {t_warm:.2f} s, "
               f"{iters} Newton iterations ({t_warm / iters * 1e3:.1f} ms each), per step "
               f"{np.asarray(hist.iterations).tolist()}")
-        if contact:
+        if contact != "none":
             c = hist.contact
-            print("  step  delta_y  delta_x  contact_N  pull_N  length_mm  min_dist  kappa  lag")
+            print("  step  delta_y  delta_x  contact_N  pull_N  length_mm  min_dist  kappa  lag"
+                  "  obj_energy_Nmm")
             for k in range(path.shape[0]):
                 dy = -float(path[k, 2 * scene.mesh.nearest_node(S_NODE) + 1])
                 dx = -float(path[k, 2 * scene.mesh.nearest_node(S_NODE)])
@@ -119,14 +132,18 @@ def main():
                 pull = -float(jnp.sum(hist.reactions[k, :, 0]))
                 print(f"  {k:4d} {dy:8.2f} {dx:8.2f} {fn:10.3f} {pull:7.3f} "
                       f"{float(c.length[k]):10.2f} {float(c.min_distance[k]):9.2e} "
-                      f"{float(c.kappa[k]):6.0f} {int(c.friction_updates[k]):4d}")
+                      f"{float(c.kappa[k]):6.0f} {int(c.friction_updates[k]):4d} "
+                      f"{float(c.object_energy[k]):9.4f}")
             batch = jnp.stack([rho] * args.batch)
             vsim = jax.jit(jax.vmap(sim, (0, None)))
             hb, tb_first, tb_warm = _timed(vsim, batch, path)
             print(f"  batch {args.batch}: compile+run {tb_first:.1f} s, run {tb_warm:.2f} s "
                   f"({tb_warm / args.batch:.2f} s per design), statuses "
                   f"{np.asarray(hb.status).tolist()}")
-    print(f"time per Newton iteration, contact / no contact: {results[True] / results[False]:.2f}")
+    for case in results:
+        if case != "none" and "none" in results:
+            print(f"time per Newton iteration, {case} / no contact: "
+                  f"{results[case] / results['none']:.2f}")
 
 
 if __name__ == "__main__":

@@ -35,18 +35,20 @@ def barrier(x, xh):
 
 
 def segment_parameter(p, a, b):
-    """Clamped parameter ``t`` in [0, 1] of the point of segment ``[a, b]`` closest to ``p``."""
+    """Clamped parameter ``t`` in [0, 1] of the point of segment ``[a, b]`` closest to ``p``
+    (points ``[..., 2]``, broadcasting over the leading axes)."""
     ab = b - a
-    den = jnp.dot(ab, ab)
-    t = jnp.dot(p - a, ab) / jnp.where(den > 0, den, 1.0)
+    den = jnp.sum(ab * ab, axis=-1)
+    t = jnp.sum((p - a) * ab, axis=-1) / jnp.where(den > 0, den, 1.0)
     return jnp.clip(jnp.where(den > 0, t, 0.0), 0.0, 1.0)
 
 
 def point_segment_sq_distance(p, a, b):
-    """Squared distance (mm^2) from point ``p [2]`` to segment ``[a, b]`` (clamped)."""
-    t = segment_parameter(p, a, b)
+    """Squared distance (mm^2) from points ``p [..., 2]`` to segments ``[a, b]`` (clamped;
+    broadcasting over the leading axes)."""
+    t = segment_parameter(p, a, b)[..., None]
     r = p - (a + t * (b - a))
-    return jnp.dot(r, r)
+    return jnp.sum(r * r, axis=-1)
 
 
 def friction_f0(y, eps):

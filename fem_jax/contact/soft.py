@@ -115,6 +115,9 @@ class SoftContactTerm:
 
     Reads ``data["contact"]`` (the body's surface and ``kappa``, ``u_ref`` over both bodies) and
     ``data["soft"]``: ``lam, beta [S1, S2, 4]``, ``tangent [S1, S2, 4, 2]`` (lagged friction).
+    Pair ``k`` of a segment pair: body end points a, b against the object segment (k = 0, 1),
+    object end points a, b against the body segment (k = 2, 3). All pair arithmetic broadcasts
+    over ``[S1, S2]``; per-pair functions are used only for the Hessians of the closest pairs.
     """
 
     n_body_dofs: int
@@ -164,74 +167,75 @@ class SoftContactTerm:
         od = jnp.asarray(self.obj.mesh.element_dofs)[jnp.asarray(self.obj_element)]
         return bd, od + self.n_body_dofs
 
-    def _ends(self, coords, element, local, ue):
-        x = jnp.asarray(coords, ue.dtype)[element] + ue.reshape(4, 2)
-        return x[local[0]], x[local[1]]
+    def _points(self, u, c):
+        """End points at ``u``, broadcast-ready: body ``ga, gb [S1, 1, 2]``, object
+        ``oa, ob [1, S2, 2]``."""
+        bd, od = self._dofs(c)
+        xb = jnp.asarray(self.body_coords, u.dtype)[c["element"]] + u[bd].reshape(-1, 4, 2)
+        xo = jnp.asarray(self.obj_coords, u.dtype)[jnp.asarray(self.obj_element)] + u[
+            od].reshape(-1, 4, 2)
 
-    def _pair_points(self, ug, uo, eg, lg, eo, lo):
-        ga, gb = self._ends(self.body_coords, eg, lg, ug)
-        oa, ob = self._ends(self.obj_coords, eo, lo, uo)
-        return ga, gb, oa, ob
+        def end(x, local, k):
+            return jnp.take_along_axis(x, local[:, k, None, None], axis=1)[:, 0]
+
+        lo = jnp.asarray(self.obj_local)
+        return (end(xb, c["local"], 0)[:, None], end(xb, c["local"], 1)[:, None],
+                end(xo, lo, 0)[None], end(xo, lo, 1)[None])
+
+    def _pair_points(self, uu, eg, lg, eo, lo):
+        """End points of one pair from its two elements' displacements ``uu [16]``."""
+        xb = jnp.asarray(self.body_coords, uu.dtype)[eg] + uu[:8].reshape(4, 2)
+        xo = jnp.asarray(self.obj_coords, uu.dtype)[eo] + uu[8:].reshape(4, 2)
+        return xb[lg[0]], xb[lg[1]], xo[lo[0]], xo[lo[1]]
 
     @staticmethod
     def _sq(ga, gb, oa, ob):
-        return jnp.stack([_ps(ga, oa, ob), _ps(gb, oa, ob), _ps(oa, ga, gb), _ps(ob, ga, gb)])
+        """Squared distances of the four pairs ``[..., 4]`` (broadcasting)."""
+        return jnp.stack([point_segment_sq_distance(ga, oa, ob),
+                          point_segment_sq_distance(gb, oa, ob),
+                          point_segment_sq_distance(oa, ga, gb),
+                          point_segment_sq_distance(ob, ga, gb)], axis=-1)
 
-    def _pair_energy(self, uu, rr, eg, lg, len_g, mask, eo, lo, len_o, kappa, lam, beta, tang):
-        """Energy of one (body segment, object segment) pair; ``uu, rr [16]`` displacements
-        (current, step start) of the two elements."""
-        ga, gb, oa, ob = self._pair_points(uu[:8], uu[8:], eg, lg, eo, lo)
+    def _weights(self, len_g, len_o):
+        len_g, len_o = jnp.broadcast_arrays(len_g, len_o)
+        return jnp.stack([len_g, len_g, len_o, len_o], axis=-1) * (0.5 * self.thickness)
+
+    def _core(self, pts, refs, len_g, len_o, mask, kappa, lam, beta, tang):
+        """Energy (N mm) of segment pairs, any broadcast shape ``[...]``: end points ``pts``
+        and their step-start positions ``refs`` (4 arrays ``[..., 2]`` each)."""
+        ga, gb, oa, ob = jnp.broadcast_arrays(*pts)
         xh = self.dhat ** 2
-        x = jnp.where(mask, self._sq(ga, gb, oa, ob), xh)
-        w = jnp.stack([len_g, len_g, len_o, len_o]) * (0.5 * self.thickness)
-        e = kappa * jnp.sum(w * barrier(x, xh))
+        x = jnp.where(mask[..., None], self._sq(ga, gb, oa, ob), xh)
+        e = kappa * jnp.sum(self._weights(len_g, len_o) * barrier(x, xh), axis=-1)
         if self.frictional:
-            ra, rb, qa, qb = self._pair_points(rr[:8], rr[8:], eg, lg, eo, lo)
-            dp = jnp.stack([ga - ra, gb - rb, oa - qa, ob - qb])
-            seg_a = jnp.stack([oa - qa, oa - qa, ga - ra, ga - ra])
-            seg_b = jnp.stack([ob - qb, ob - qb, gb - rb, gb - rb])
-            rel = dp - ((1.0 - beta)[:, None] * seg_a + beta[:, None] * seg_b)
+            dga, dgb, doa, dob = jnp.broadcast_arrays(*(p - r for p, r in zip(pts, refs,
+                                                                            strict=True)))
+            dp = jnp.stack([dga, dgb, doa, dob], axis=-2)
+            seg_a = jnp.stack([doa, doa, dga, dga], axis=-2)
+            seg_b = jnp.stack([dob, dob, dgb, dgb], axis=-2)
+            rel = dp - ((1.0 - beta)[..., None] * seg_a + beta[..., None] * seg_b)
             y = jnp.abs(jnp.sum(tang * rel, axis=-1))
-            e = e + jnp.sum(jnp.where(mask, self.obj.mu * lam, 0.0) * friction_f0(y, self.eps_v))
+            fric = jnp.where(mask[..., None], self.obj.mu * lam, 0.0) * friction_f0(y, self.eps_v)
+            e = e + jnp.sum(fric, axis=-1)
         return e
 
-    def _all(self, fn, u, c, *extra):
-        """``fn`` over all pairs ``[S1, S2]`` (nested vmap)."""
-        bd, od = self._dofs(c)
-        ub, uo = u[bd], u[od]
-        rb, ro = c["u_ref"][bd], c["u_ref"][od]
-        eo, lo, leno = (jnp.asarray(a) for a in (self.obj_element, self.obj_local,
-                                                  self.obj_length))
-
-        def row(ug, rg, eg, lg, len_g, mask, *row_extra):
-            def one(uo_j, ro_j, eo_j, lo_j, len_o, *pair_extra):
-                return fn(jnp.concatenate([ug, uo_j]), jnp.concatenate([rg, ro_j]), eg, lg,
-                          len_g, mask, eo_j, lo_j, len_o, *pair_extra)
-
-            return jax.vmap(one)(uo, ro, eo, lo, leno, *row_extra)
-
-        return jax.vmap(row)(ub, rb, c["element"], c["local"], c["length"], c["mask"],
-                             *extra)
+    def _lengths_mask(self, c):
+        return (c["length"][:, None], jnp.asarray(self.obj_length)[None, :],
+                jnp.broadcast_to(c["mask"][:, None], (c["mask"].shape[0], self.n_obj_segments)))
 
     # --- the term protocol -----------------------------------------------------------------
 
     def energy(self, u, data):
         c, s = data["contact"], data["soft"]
-        kappa = c["kappa"]
-
-        def fn(uu, rr, eg, lg, len_g, mask, eo, lo, len_o, lam, beta, tang):
-            return self._pair_energy(uu, rr, eg, lg, len_g, mask, eo, lo, len_o, kappa, lam,
-                                     beta, tang)
-
-        return jnp.sum(self._all(fn, u, c, s["lam"], s["beta"], s["tangent"]))
+        len_g, len_o, mask = self._lengths_mask(c)
+        e = self._core(self._points(u, c), self._points(c["u_ref"], c), len_g, len_o, mask,
+                       c["kappa"], s["lam"], s["beta"], s["tangent"])
+        return jnp.sum(e)
 
     def _distances(self, u, c):
-        """Smallest squared distance of each pair ``[S1, S2]`` (``inf`` for empty slots)."""
-        def fn(uu, rr, eg, lg, len_g, mask, eo, lo, len_o):
-            return jnp.where(mask, jnp.min(self._sq(*self._pair_points(uu[:8], uu[8:], eg, lg,
-                                                                        eo, lo))), jnp.inf)
-
-        return self._all(fn, u, c)
+        """Smallest squared distance of each segment pair ``[S1, S2]`` (inf for empty slots)."""
+        d2 = jnp.min(self._sq(*self._points(u, c)), axis=-1)
+        return jnp.where(c["mask"][:, None], d2, jnp.inf)
 
     def element_hessians(self, u, data):
         """:class:`CoupledHessian` of the ``pair_capacity`` closest segment pairs."""
@@ -244,23 +248,23 @@ class SoftContactTerm:
         active = d2[idx] < self.dhat ** 2
         bd, od = self._dofs(c)
         dofs = jnp.concatenate([bd[i], od[j]], axis=1)  # [k, 16]
-        eo, lo, leno = (jnp.asarray(a)[j] for a in (self.obj_element, self.obj_local,
-                                                     self.obj_length))
+        eo = jnp.asarray(self.obj_element)[j]
+        lo = jnp.asarray(self.obj_local)[j]
+        len_o = jnp.asarray(self.obj_length)[j]
 
-        def hess(uu, rr, eg, lg, len_g, mask, eo_, lo_, len_o, lam, beta, tang):
-            return jax.hessian(self._pair_energy)(uu, rr, eg, lg, len_g, mask, eo_, lo_, len_o,
-                                                   c["kappa"], lam, beta, tang)
+        def pair(uu, rr, eg, lg, len_g, mask, eo_, lo_, len_o_, lam, beta, tang):
+            return self._core(self._pair_points(uu, eg, lg, eo_, lo_),
+                              self._pair_points(rr, eg, lg, eo_, lo_), len_g, len_o_, mask,
+                              c["kappa"], lam, beta, tang)
 
-        h = jax.vmap(hess)(u[dofs], c["u_ref"][dofs], c["element"][i], c["local"][i],
-                           c["length"][i], c["mask"][i] & active, eo, lo, leno,
-                           s["lam"][i, j], s["beta"][i, j], s["tangent"][i, j])
+        h = jax.vmap(jax.hessian(pair))(u[dofs], c["u_ref"][dofs], c["element"][i],
+                                        c["local"][i], c["length"][i], active, eo, lo, len_o,
+                                        s["lam"][i, j], s["beta"][i, j], s["tangent"][i, j])
         h = project_psd(jnp.where(active[:, None, None], h, 0.0))
         n_el1 = self.body_mesh.n_elements
         n_el = n_el1 + self.obj.mesh.n_elements
-        e_body = c["element"][i]
-        e_obj = n_el1 + jnp.asarray(self.obj_element)[j]
         contact = jnp.zeros((n_el, 8, 8), u.dtype)
-        contact = contact.at[e_body].add(h[:, :8, :8]).at[e_obj].add(h[:, 8:, 8:])
+        contact = contact.at[c["element"][i]].add(h[:, :8, :8]).at[n_el1 + eo].add(h[:, 8:, 8:])
         pairs = h.at[:, :8, :8].set(0.0).at[:, 8:, 8:].set(0.0)
         return CoupledHessian(jnp.zeros((n_el, 8, 8), u.dtype), contact, pairs, dofs)
 
@@ -270,25 +274,21 @@ class SoftContactTerm:
         return jnp.maximum(n_active - self.pair_capacity, 0).astype(jnp.int32)
 
     def max_step(self, u, du, data):
-        """Additive CCD on every pair (relative motion bound: the largest end-point motion
-        of each segment, added)."""
+        """Additive CCD on every segment pair (relative motion bound: the largest end-point
+        motion of each segment, added)."""
         c = data["contact"]
-        bd, od = self._dofs(c)
-
-        def motion(d8, local):
-            x = d8.reshape(4, 2)
-            return jnp.maximum(jnp.linalg.norm(x[local[0]]), jnp.linalg.norm(x[local[1]]))
-
-        lg = jax.vmap(motion)(du[bd], c["local"])
-        lo = jax.vmap(motion)(du[od], jnp.asarray(self.obj_local))
-        lp = lg[:, None] + lo[None, :]
-
-        def pair_distance(uu, eg, lg_, mask, eo, lo_):
-            pts = self._pair_points(uu[:8], uu[8:], eg, lg_, eo, lo_)
-            return jnp.where(mask, jnp.sqrt(jnp.min(self._sq(*pts))), jnp.inf)
+        pts = self._points(u, c)
+        zero = self._points(jnp.zeros_like(du), c)
+        moved = self._points(du, c)
+        dpts = [m - z for m, z in zip(moved, zero, strict=True)]
+        lg = jnp.maximum(jnp.linalg.norm(dpts[0], axis=-1), jnp.linalg.norm(dpts[1], axis=-1))
+        lo = jnp.maximum(jnp.linalg.norm(dpts[2], axis=-1), jnp.linalg.norm(dpts[3], axis=-1))
+        lp = lg + lo  # [S1, S2]
 
         def dist(t):
-            return _pairwise_at(self, u, du, c, t, pair_distance)
+            at = [p + t[..., None] * d for p, d in zip(pts, dpts, strict=True)]
+            d = jnp.sqrt(jnp.min(self._sq(*at), axis=-1))
+            return jnp.where(c["mask"][:, None], d, jnp.inf)
 
         d0 = dist(jnp.zeros(lp.shape, u.dtype))
         t = _additive_ccd(dist, d0, lp, self.ccd_separation, self.ccd_iterations)
@@ -298,34 +298,25 @@ class SoftContactTerm:
 
     def lagged_friction(self, u, c):
         """Friction state frozen at ``u``: ``lam, beta [S1, S2, 4]``, ``tangent [..., 2]``."""
-        kappa = c["kappa"]
+        ga, gb, oa, ob = jnp.broadcast_arrays(*self._points(u, c))
+        len_g, len_o, mask = self._lengths_mask(c)
         xh = self.dhat ** 2
-
-        def fn(uu, rr, eg, lg, len_g, mask, eo, lo, len_o):
-            ga, gb, oa, ob = self._pair_points(uu[:8], uu[8:], eg, lg, eo, lo)
-            x = jnp.where(mask, self._sq(ga, gb, oa, ob), xh)
-            w = jnp.stack([len_g, len_g, len_o, len_o]) * (0.5 * self.thickness)
-            lam = -kappa * w * _dbarrier_dx(x, xh) * 2.0 * jnp.sqrt(x)
-            beta = jnp.stack([_param(ga, oa, ob), _param(gb, oa, ob), _param(oa, ga, gb),
-                              _param(ob, ga, gb)])
-            tang = jnp.stack([ob - oa, ob - oa, gb - ga, gb - ga])
-            tang = tang / jnp.maximum(jnp.linalg.norm(tang, axis=-1, keepdims=True), 1e-300)
-            return jnp.where(mask, lam, 0.0), beta, tang
-
-        return self._all(fn, u, c)
+        x = jnp.where(mask[..., None], self._sq(ga, gb, oa, ob), xh)
+        lam = -c["kappa"] * self._weights(len_g, len_o) * _dbarrier_dx(x, xh) * 2.0 * jnp.sqrt(x)
+        beta = jnp.stack([_param(ga, oa, ob), _param(gb, oa, ob), _param(oa, ga, gb),
+                          _param(ob, ga, gb)], axis=-1)
+        tang = jnp.stack([ob - oa, ob - oa, gb - ga, gb - ga], axis=-2)
+        tang = tang / jnp.maximum(jnp.linalg.norm(tang, axis=-1, keepdims=True), 1e-300)
+        return jnp.where(mask[..., None], lam, 0.0), beta, tang
 
     def start_check(self, c):
         """``(ok, distance)`` at rest: the smallest pair distance, ``<= 0`` when a body
         boundary point lies inside the object or touches it."""
         u0 = jnp.zeros(self.n_body_dofs + self.obj.mesh.n_dofs, c["length"].dtype)
         d = jnp.sqrt(jnp.min(self._distances(u0, c)))
-        bd, _ = self._dofs(c)
-
-        def inside(ue, element, local, mask):
-            a, b = self._ends(self.body_coords, element, local, ue)
-            return mask & (self.obj.inside(a) | self.obj.inside(b))
-
-        any_inside = jnp.any(jax.vmap(inside)(u0[bd], c["element"], c["local"], c["mask"]))
+        ga, gb, _, _ = self._points(u0, c)
+        inside = jax.vmap(self.obj.inside)
+        any_inside = jnp.any(c["mask"] & (inside(ga[:, 0]) | inside(gb[:, 0])))
         d = jnp.where(any_inside, jnp.minimum(d, 0.0), d)
         return d > 0, d
 
@@ -341,13 +332,10 @@ class SoftContactTerm:
         f_n = -g_b[n1:].reshape(-1, 2).sum(axis=0)
         f_t = -(g_all - g_b)[n1:].reshape(-1, 2).sum(axis=0)
         lam = self.lagged_friction(u, c)[0]
-
-        def seg_proj(uu, rr, eg, lg, len_g, mask, eo, lo, len_o):
-            ga, gb, oa, ob = self._pair_points(uu[:8], uu[8:], eg, lg, eo, lo)
-            return jnp.abs(jnp.dot(ob - oa, gb - ga)) / jnp.maximum(
-                jnp.linalg.norm(ob - oa), 1e-300)
-
-        proj = self._all(seg_proj, u, c)  # [S1, S2]
+        ga, gb, oa, ob = self._points(u, c)
+        seg_o = ob - oa
+        proj = jnp.abs(jnp.sum(seg_o * (gb - ga), axis=-1)) / jnp.maximum(
+            jnp.linalg.norm(seg_o, axis=-1), 1e-300)  # [S1, S2]
         area = c["length"][:, None, None] * (0.5 * self.thickness)
         pressure = lam[..., :2] / jnp.where(area > 0, area, 1.0)  # body end points [S1, S2, 2]
         best = jnp.argmax(pressure, axis=1)  # each end point's strongest object segment [S1, 2]
@@ -357,20 +345,3 @@ class SoftContactTerm:
                                    0.5 * proj_best, 0.0))
         return {"force_normal": f_n, "force_tangential": f_t, "length": length,
                 "min_distance": jnp.sqrt(jnp.min(self._distances(u, c)))}
-
-
-def _pairwise_at(term, u, du, c, t, fn):
-    """``fn`` over all pairs with each pair's elements moved to its own step fraction
-    ``t [S1, S2]``."""
-    bd, od = term._dofs(c)
-    ub, uo, dub, duo = u[bd], u[od], du[bd], du[od]
-    eo, lo = jnp.asarray(term.obj_element), jnp.asarray(term.obj_local)
-
-    def row(ug, dg, eg, lg, mask, t_row):
-        def one(uo_j, do_j, eo_j, lo_j, t_ij):
-            uu = jnp.concatenate([ug + t_ij * dg, uo_j + t_ij * do_j])
-            return fn(uu, eg, lg, mask, eo_j, lo_j)
-
-        return jax.vmap(one)(uo, duo, eo, lo, t_row)
-
-    return jax.vmap(row)(ub, dub, c["element"], c["local"], c["mask"], t)
