@@ -51,7 +51,8 @@ class NewtonStatus(enum.IntEnum):
     #: Set by the simulator, not by Newton: the start configuration touches or penetrates an
     #: obstacle (``ContactHistory`` names the pair and its distance); nothing is simulated.
     START_INTERSECTING = 5
-    #: Set by the simulator: the contact boundary has more segments than its capacity.
+    #: Set by the simulator: the contact boundary has more segments than its capacity, or a
+    #: step ended with more active body-object pairs than ``pair_capacity``.
     CAPACITY_EXCEEDED = 6
 
 

@@ -106,8 +106,18 @@ class Scene:
         if self.contact is not None and not isinstance(self.contact, ContactModel):
             raise ValueError(f"Scene: contact must be a ContactModel or None, got "
                              f"{type(self.contact).__name__}")
-        if self.contact is not None and self.contact.soft is not None and self.inertia:
-            raise ValueError("Scene: inertia with a deformable object is not supported")
+        if self.contact is not None:
+            if self.coords is not None:
+                raise ValueError("Scene: contact on mapped coordinates is not supported")
+            if not self.contact.solid_threshold > self.void.node_threshold:
+                raise ValueError(f"Scene: contact.solid_threshold ({self.contact.solid_threshold})"
+                                 f" must exceed void.node_threshold ({self.void.node_threshold})")
+            soft = self.contact.soft
+            if soft is not None and self.inertia:
+                raise ValueError("Scene: inertia with a deformable object is not supported")
+            if soft is not None and soft.material.thickness != self.material.thickness:
+                raise ValueError(f"Scene: the soft object's thickness ({soft.material.thickness})"
+                                 f" must equal the body's ({self.material.thickness})")
 
 
 def pad_dirichlet(mesh: StructuredMesh, pads, translations):
@@ -144,14 +154,16 @@ class ContactHistory(NamedTuple):
     Attributes:
       force_normal, force_tangential: ``[n_steps, 2]`` force of the body on the reported
         objects (N): barrier (normal) and friction (tangential) parts, summed over pairs.
-      length: ``[n_steps]`` length of the objects' outlines within ``dhat`` of the body (mm).
+      length: ``[n_steps]`` contact length on the reported objects (mm): boundary whose pair
+        pressure exceeds ``contact_pressure_rel * E``, projected on the object's tangent.
       area: ``[n_steps]`` that length times the out-of-plane thickness (mm^2).
       min_distance: ``[n_steps]`` smallest distance of any pair, walls included (mm).
       kappa: ``[n_steps]`` barrier stiffness used in each step (N/mm^5).
       friction_updates: ``[n_steps]`` lagged-friction solves of each step.
       object_energy: ``[n_steps]`` strain energy of a deformable object (N mm; 0 if rigid).
-      pair_overflow: ``[n_steps]`` body-object segment pairs within dhat that got no Hessian
-        (0 when all fit in ``pair_capacity``; always 0 for rigid objects).
+      pair_overflow: ``[n_steps]`` body-object segment pairs within dhat beyond
+        ``pair_capacity`` (they get no Hessian; a step that ends with any is
+        ``CAPACITY_EXCEEDED``; always 0 for rigid objects).
       segments: int32, contact segments of the design.
       start_segment, start_pair, start_distance: the closest pair at rest (segment slot, pair
         index in obstacle order; -1, -1 for the deformable object) and its distance (mm);
@@ -343,14 +355,18 @@ def make_simulator(scene: Scene):
             def lag(state):
                 res, d_old, j, _ = state
                 d_new = contact.lagged(res.u, d_old)
-                r = newton(d_new, res.u, target, force_scale,
-                           ~alive | (res.status != NewtonStatus.CONVERGED))
+                r = newton(d_new, res.u, target, force_scale, ~alive)
+                # A re-solve that fails keeps the converged solution it started from.
+                kept = r.status == NewtonStatus.CONVERGED
+                r = jax.tree_util.tree_map(lambda a, b: jnp.where(kept, a, b), r, res)
                 r = r._replace(iterations=res.iterations + r.iterations,
                                halvings=res.halvings + r.halvings,
                                projected=res.projected + r.projected)
+                d_new = jax.tree_util.tree_map(lambda a, b: jnp.where(kept, a, b), d_new, d_old)
                 lam_new, lam_old = contact.normal_forces(d_new), contact.normal_forces(d_old)
                 scale = jnp.maximum(jnp.max(jnp.abs(lam_new)), jnp.finfo(dtype).tiny)
-                return r, d_new, j + 1, jnp.max(jnp.abs(lam_new - lam_old)) / scale
+                change = jnp.where(kept, jnp.max(jnp.abs(lam_new - lam_old)) / scale, 0.0)
+                return r, d_new, j + 1, change
 
             # The first solve uses the lagged state of the previous step's solution.
             d1 = contact.lagged(u, data)
@@ -376,6 +392,11 @@ def make_simulator(scene: Scene):
             target = full(jnp.where(dirichlet, target, 0.0))
             alive = status == NewtonStatus.CONVERGED
             res, data, n_solves = solve_step(data, u, target, force_scale, alive)
+            if contact is not None and contact.soft is not None:
+                # Missing pair Hessians explain a failed solve too: report the capacity.
+                over = alive & (contact.soft.overflow(res.u, data["contact"]) > 0)
+                res = res._replace(status=jnp.where(
+                    over, NewtonStatus.CAPACITY_EXCEEDED, res.status).astype(jnp.int32))
             ok = alive & (res.status == NewtonStatus.CONVERGED)
             u_new = jnp.where(ok, res.u, u)
             if scene.inertia:

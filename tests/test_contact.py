@@ -6,6 +6,8 @@ import numpy as np
 import pytest
 
 from fem_jax.contact import ContactModel, ContactTerm, Disc, Polygon, Wall, staircase_surface
+from fem_jax.contact.layer import ContactLayer
+from fem_jax.contact.soft import SoftDisc
 from fem_jax.materials import Material
 from fem_jax.mesh import StructuredMesh
 from fem_jax.newton import NewtonStatus
@@ -33,7 +35,7 @@ def test_scene_without_contact_builds_no_contact_term():
     assert plain.contact is None
     assert [type(t).__name__ for t in plain.potential.terms] == ["ElasticTerm"]
     far = make_simulator(Scene(mesh, dirichlet, pad, 1, MAT,
-                               contact=ContactModel((Wall((0.0, 1.0), -5.0),))))
+                               contact=ContactModel((Wall((0.0, 1.0), -5.0, is_object=True),))))
     h0 = jax.jit(plain)(jnp.ones(mesh.shape), jnp.asarray(path))
     h1 = jax.jit(far)(jnp.ones(mesh.shape), jnp.asarray(path))
     assert h0.contact is None and int(h0.status) == int(h1.status) == NewtonStatus.CONVERGED
@@ -56,9 +58,8 @@ def test_start_statuses_and_near_contact_start():
         disc = Disc((4.0, 3.0 + 2.0 + gap), 2.0)
         tr = np.zeros((2, 1, 2))
         tr[:, 0, 1] = [0.02, 0.04]
-        _, _, up = pad_dirichlet(mesh, [mesh.edge_nodes("bottom")], tr)
-        scene = Scene(mesh, *pad_dirichlet(mesh, [mesh.edge_nodes("bottom")], tr)[:2], 1, MAT,
-                      contact=ContactModel((disc,)))
+        lift, lift_pad, up = pad_dirichlet(mesh, [mesh.edge_nodes("bottom")], tr)
+        scene = Scene(mesh, lift, lift_pad, 1, MAT, contact=ContactModel((disc,)))
         sim = jax.jit(make_simulator(scene))
         h = sim(jnp.ones(mesh.shape), jnp.asarray(up))
         assert int(h.status) == expect, gap
@@ -73,6 +74,63 @@ def test_start_statuses_and_near_contact_start():
                   contact=ContactModel((Wall((0.0, 1.0), -1.0),), capacity=10))
     h = jax.jit(make_simulator(small))(jnp.ones(mesh.shape), jnp.asarray(path))
     assert int(h.status) == NewtonStatus.CAPACITY_EXCEEDED and int(h.contact.segments) == 22
+
+
+@pytest.mark.parametrize("case", ["disc embedded", "triangle embedded", "sliver through",
+                                  "displaced into slab", "clear"])
+def test_start_check_catches_every_intersection(case):
+    """Intersections without a boundary node inside the obstacle: an obstacle embedded in
+    solid material, a sliver crossing the body between its nodes, a start displacement ``u0``
+    that puts the body into a slab. A clear start passes."""
+    mesh = StructuredMesh(8, 3, 8.0, 3.0)
+    u0 = np.zeros(mesh.n_dofs)
+    obstacle = {
+        "disc embedded": Disc((4.0, 1.5), 0.5),
+        "triangle embedded": Polygon(np.array([[3.5, 1.2], [4.5, 1.2], [4.0, 1.8]])),
+        "sliver through": Polygon(np.array([[-1.0, 0.4], [9.0, 0.4], [9.0, 0.45],
+                                            [-1.0, 0.45]])),
+        "displaced into slab": Polygon(np.array([[-1.0, -2.0], [9.0, -2.0], [9.0, -0.5],
+                                                 [-1.0, -0.5]])),
+        "clear": Polygon(np.array([[-1.0, -2.0], [9.0, -2.0], [9.0, -0.5], [-1.0, -0.5]])),
+    }[case]
+    if case == "displaced into slab":
+        u0[1::2] = -1.0
+    layer = ContactLayer.create(mesh, ContactModel((obstacle,)), MAT)
+    _, _, ok, start = jax.jit(layer.init_data, static_argnums=2)(
+        jnp.ones(mesh.shape), jnp.asarray(u0), jnp.float64)
+    assert bool(ok) == (case == "clear"), case
+    assert (float(start[3]) > 0) == (case == "clear")
+
+
+def test_pin_centred_on_an_unused_slot_stays_finite():
+    """Empty surface slots point at element 0's bottom edge: a pin centred on that edge (a
+    quarter model of a pin in a hole) must not put a NaN in the gradient."""
+    mesh = StructuredMesh(8, 8, 4.0, 4.0)
+    xc = mesh.centroids.reshape(-1, 2)
+    rho = np.ones(mesh.n_elements)
+    rho[np.hypot(xc[:, 0], xc[:, 1]) < 2.0] = 0.0
+    tr = np.zeros((2, 1, 2))
+    tr[:, 0, 0] = [-0.05, -0.1]
+    d, p, path = pad_dirichlet(mesh, [mesh.edge_nodes("right")], tr)
+    d[mesh.dofs(mesh.edge_nodes("bottom"), "y")] = True
+    d[mesh.dofs(mesh.edge_nodes("left"), "x")] = True
+    sim = make_simulator(Scene(mesh, d, p, 1, MAT, contact=ContactModel((Disc((0.0, 0.0), 1.5),))))
+    h = jax.jit(sim)(jnp.asarray(rho.reshape(mesh.shape)), jnp.asarray(path))
+    assert int(h.status) == NewtonStatus.CONVERGED
+    assert all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree_util.tree_leaves(h))
+
+
+def test_scene_rejects_inconsistent_contact_options():
+    mesh = StructuredMesh(4, 2, 4.0, 2.0)
+    dirichlet, pad, _ = pad_dirichlet(mesh, [mesh.edge_nodes("left")], np.zeros((1, 1, 2)))
+    model = ContactModel((Wall(),))
+    with pytest.raises(ValueError, match="mapped"):
+        Scene(mesh, dirichlet, pad, 1, MAT, coords=mesh.coords * 1.1, contact=model)
+    with pytest.raises(ValueError, match="node_threshold"):
+        Scene(mesh, dirichlet, pad, 1, MAT, contact=ContactModel((Wall(),), solid_threshold=0.01))
+    with pytest.raises(ValueError, match="thickness"):
+        Scene(mesh, dirichlet, pad, 1, MAT, contact=ContactModel(
+            (Wall(),), soft=SoftDisc((2.0, -5.0), 3.0, Material(E=0.5, thickness=20.0))))
 
 
 def test_friction_block_sticks_then_slides_at_mu_n():

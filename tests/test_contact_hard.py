@@ -73,6 +73,11 @@ def test_single_corner_on_polygon_apex():
     assert int(h.status) == NewtonStatus.CONVERGED
     assert np.all(np.asarray(h.contact.min_distance) > 0)
     assert float(h.contact.force_normal[-1, 1]) < 0
+    # Polygon distances are unsigned: check penetration directly, the apex stays below the
+    # deformed bottom edge (piecewise linear between its nodes).
+    x = mesh.coords + np.asarray(h.u).reshape(-1, 2)
+    bottom = x[mesh.edge_nodes("bottom")]
+    assert 2.1 > bottom[0, 0] and -0.05 < np.interp(2.1, bottom[:, 0], bottom[:, 1])
     corner = Disc((-1.0 - 0.02 / np.sqrt(2), -1.0 - 0.02 / np.sqrt(2)), np.sqrt(2.0))
     h = _run(mesh, np.ones(mesh.shape), [top], _ramp(5, (0.1, -0.3)), [corner])
     assert int(h.status) == NewtonStatus.CONVERGED

@@ -6,6 +6,7 @@ the vertex's area ``A(v) = sum of incident rest lengths / 2``. Our pairs weigh `
 surface integral), so our term equals twice ipctk's area-weighted potential.
 """
 
+import ipctk
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -22,8 +23,6 @@ from fem_jax.contact import (
 )
 from fem_jax.materials import Material
 from fem_jax.mesh import StructuredMesh
-
-ipctk = pytest.importorskip("ipctk")
 
 
 def _plain_sum(x, edges, dhat, kappa):

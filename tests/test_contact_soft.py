@@ -17,7 +17,7 @@ SOFT = Material(E=0.5, nu=0.45, thickness=1.0)
 FAR_WALL = Wall((0.0, 1.0), -100.0)
 
 
-def _squeeze(h, m, R, delta, n, mu=0.0, gap_rel=0.05):
+def _squeeze(h, m, R, delta, n, mu=0.0, gap_rel=0.05, **model):
     """A block (8 x 3 mm, elements h) lowered by ``delta`` onto a soft half-disc below it."""
     mesh = StructuredMesh(int(round(8.0 / h)), int(round(3.0 / h)), 8.0, 3.0, -4.0, 0.0)
     disc = SoftDisc((0.0, -R - gap_rel * h), R, SOFT, n_radial=m, mu=mu)
@@ -25,7 +25,7 @@ def _squeeze(h, m, R, delta, n, mu=0.0, gap_rel=0.05):
     tr[:, 0, 1] = -np.linspace(0.0, delta, n + 1)[1:]
     dirichlet, pad, path = pad_dirichlet(mesh, [mesh.edge_nodes("top")], tr)
     scene = Scene(mesh, dirichlet, pad, 1, BODY,
-                  contact=ContactModel((FAR_WALL,), soft=disc))
+                  contact=ContactModel((FAR_WALL,), soft=disc, **model))
     sim = make_simulator(scene)
     hist = jax.jit(sim)(jnp.ones(mesh.shape), jnp.asarray(path))
     assert all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree_util.tree_leaves(hist))
@@ -105,3 +105,12 @@ def test_soft_object_start_intersecting():
     assert int(hist.status) == NewtonStatus.START_INTERSECTING
     assert float(hist.contact.start_distance) <= 0
     assert int(hist.contact.start_segment) == -1
+
+
+def test_pair_capacity_overflow_is_a_status():
+    """More active body-object pairs than ``pair_capacity``: the step is CAPACITY_EXCEEDED
+    (with the overflow counted), not a silent slow or failed solve."""
+    _, _, hist = _squeeze(0.5, 8, 5.0, 0.3, 2, pair_capacity=2)
+    assert int(hist.status) == NewtonStatus.CAPACITY_EXCEEDED
+    k = int(hist.failed_step)
+    assert int(hist.contact.pair_overflow[k]) > 0

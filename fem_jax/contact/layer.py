@@ -90,7 +90,7 @@ class ContactLayer:
     # --- per-design data -------------------------------------------------------------------
 
     def init_data(self, densities, u0, dtype):
-        """Contact data of a design at rest and the start check.
+        """Contact data of a design and the check of its start configuration ``u0`` (full).
 
         Returns ``(data, overflow, ok, start)``: the keys to merge into the potential's data,
         the surface overflow flag, whether the start configuration is intersection-free, and
@@ -105,14 +105,15 @@ class ContactLayer:
              "lam": jnp.zeros((rigid.capacity, k), dtype),
              "beta": jnp.zeros((rigid.capacity, k), dtype),
              "tangent": jnp.zeros((rigid.capacity, k, 2), dtype), "u_ref": u0}
-        ok, seg, pair, dist = rigid.start_check(c)
+        ok, seg, pair, dist = rigid.start_check(u0[: self.mesh.n_dofs], c, densities)
         data = {"contact": c}
         if self.soft is not None:
             shape = (rigid.capacity, self.soft.n_obj_segments, 4)
             data["soft"] = {"lam": jnp.zeros(shape, dtype), "beta": jnp.zeros(shape, dtype),
                             "tangent": jnp.zeros(shape + (2,), dtype)}
             data["object_densities"] = jnp.ones(self.soft.obj.mesh.shape, dtype)
-            s_ok, s_dist = self.soft.start_check(c)
+            s_ok, s_dist = self.soft.start_check(
+                u0, c, lambda pts: rigid.solid_at(pts, densities))
             first = s_dist < dist
             seg = jnp.where(first, -1, seg)
             pair = jnp.where(first, -1, pair)

@@ -18,7 +18,9 @@ segment (batch with ``vmap``):
   segment and unit normal pointing from the obstacle to the body (friction, force directions);
 * ``motion_bound(da, db) -> [n_pairs]``: a bound on how fast each pair's distance can shrink
   when the end points move by ``da, db`` (the continuous collision check);
-* ``inside(p) -> bool``: whether a point lies inside the obstacle (start-configuration check);
+* ``inside(p) -> bool``: whether a point lies inside the obstacle; ``probes`` ``[n, 2]``:
+  points of the obstacle that must not lie in solid material at rest; ``crosses(pa, pb)``:
+  whether the segment crosses the obstacle's outline (the start-configuration check);
 * ``length_share`` ``[n_pairs]``: the fraction of the segment each pair stands for when contact
   length is measured (1 for the disc's one pair, 1/2 per end point; 0 for the polygon's
   vertex pairs, which would count the same contact twice).
@@ -101,6 +103,11 @@ class Wall:
     def inside(self, p):
         return jnp.dot(jnp.asarray(self.normal, p.dtype), p) <= self.offset
 
+    probes = np.zeros((0, 2))
+
+    def crosses(self, pa, pb):
+        return self.inside(pa) | self.inside(pb)
+
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class Disc:
@@ -131,7 +138,9 @@ class Disc:
 
     def distances(self, pa, pb):
         c = jnp.asarray(self.centre, pa.dtype)
-        return (jnp.sqrt(point_segment_sq_distance(c, pa, pb)) - self.radius)[None]
+        # Floored so that a centre on an (unused) segment cannot give a NaN gradient.
+        sq = jnp.maximum(point_segment_sq_distance(c, pa, pb), jnp.finfo(pa.dtype).tiny)
+        return (jnp.sqrt(sq) - self.radius)[None]
 
     def sq_distances(self, pa, pb):
         d = self.distances(pa, pb)
@@ -151,6 +160,13 @@ class Disc:
     def inside(self, p):
         c = jnp.asarray(self.centre, p.dtype)
         return jnp.sum((p - c) ** 2) <= self.radius ** 2
+
+    @property
+    def probes(self):
+        return np.asarray([self.centre])
+
+    def crosses(self, pa, pb):
+        return self.distances(pa, pb)[0] <= 0
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -230,6 +246,22 @@ class Polygon:
         la, lb = jnp.linalg.norm(da), jnp.linalg.norm(db)
         return jnp.concatenate([jnp.full(n, la), jnp.full(n, lb),
                                 jnp.full(n, jnp.maximum(la, lb))])
+
+    @property
+    def probes(self):
+        return self.vertices
+
+    def crosses(self, pa, pb):
+        """Whether segment ``[pa, pb]`` touches or crosses any polygon edge."""
+        a, b = self._edges(pa.dtype)
+
+        def orient(p, q, r):
+            return (q[..., 0] - p[..., 0]) * (r[..., 1] - p[..., 1]) - (
+                q[..., 1] - p[..., 1]) * (r[..., 0] - p[..., 0])
+
+        o1, o2 = orient(pa, pb, a), orient(pa, pb, b)
+        o3, o4 = orient(a, b, pa), orient(a, b, pb)
+        return jnp.any((o1 * o2 <= 0) & (o3 * o4 <= 0))
 
     def inside(self, p):
         """Even-odd rule (a point on the outline counts as inside)."""

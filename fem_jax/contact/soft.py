@@ -12,8 +12,8 @@ points against the object segment and the two object end points against the body
 weighted by half its segment's rest length times the thickness (the same surface integral as
 the rigid pairs of :mod:`fem_jax.contact.term`). Energies and the collision check run over all
 pairs; Hessians (16 x 16, projected to PSD, as IPC does) are built for the ``pair_capacity``
-closest segment pairs only, and a design with more active pairs than that is counted
-(``overflow``; the Newton direction then misses those couplings and converges more slowly).
+closest segment pairs only. Active pairs beyond that get no Hessian at all (``overflow`` counts
+them; the simulator reports a step that ends with any as ``CAPACITY_EXCEEDED``).
 """
 
 from __future__ import annotations
@@ -309,15 +309,17 @@ class SoftContactTerm:
         tang = tang / jnp.maximum(jnp.linalg.norm(tang, axis=-1, keepdims=True), 1e-300)
         return jnp.where(mask[..., None], lam, 0.0), beta, tang
 
-    def start_check(self, c):
-        """``(ok, distance)`` at rest: the smallest pair distance, ``<= 0`` when a body
-        boundary point lies inside the object or touches it."""
-        u0 = jnp.zeros(self.n_body_dofs + self.obj.mesh.n_dofs, c["length"].dtype)
+    def start_check(self, u0, c, solid_at):
+        """``(ok, distance)`` at ``u0``: the smallest pair distance, ``<= 0`` when a body
+        boundary point lies inside the object or touches it, or (at rest) the object's centre
+        lies in solid material (``solid_at``: points ``[n, 2]`` -> bool ``[n]``)."""
         d = jnp.sqrt(jnp.min(self._distances(u0, c)))
         ga, gb, _, _ = self._points(u0, c)
         inside = jax.vmap(self.obj.inside)
         any_inside = jnp.any(c["mask"] & (inside(ga[:, 0]) | inside(gb[:, 0])))
-        d = jnp.where(any_inside, jnp.minimum(d, 0.0), d)
+        centre = np.asarray([[self.obj.centre[0], self.obj.centre[1] + 0.5 * self.obj.radius]])
+        embedded = jnp.any(solid_at(centre)) & jnp.all(u0 == 0)
+        d = jnp.where(any_inside | embedded, jnp.minimum(d, 0.0), d)
         return d > 0, d
 
     def outputs(self, u, data):

@@ -195,12 +195,17 @@ class ContactTerm:
         w = self._concat("weights", length) * self.thickness
         e = kappa * jnp.sum(w * barrier(x, xh))
         if self.model.frictional:
-            ra, rb = self._endpoints(ue_ref, element, local)
-            dg = (1.0 - beta)[:, None] * (pa - ra) + beta[:, None] * (pb - rb)
-            y = jnp.abs(jnp.sum(tang * dg, axis=-1))
+            y = jnp.abs(self._slip(ue, ue_ref, element, local, beta, tang))
             mu = jnp.asarray(self.pair_mu, ue.dtype)
             e = e + jnp.sum(jnp.where(mask, mu * lam, 0.0) * friction_f0(y, self.eps_v))
         return e
+
+    def _slip(self, ue, ue_ref, element, local, beta, tang):
+        """Tangential displacement (mm) of each pair's body point over the load step ``[K]``."""
+        pa, pb = self._endpoints(ue, element, local)
+        ra, rb = self._endpoints(ue_ref, element, local)
+        dg = (1.0 - beta)[:, None] * (pa - ra) + beta[:, None] * (pb - rb)
+        return jnp.sum(tang * dg, axis=-1)
 
     def _per_segment(self, u, c):
         edofs = jnp.asarray(self.mesh.element_dofs)[c["element"]]
@@ -328,26 +333,45 @@ class ContactTerm:
         d = jax.vmap(one)(ue, c["element"], c["local"])
         return jnp.min(jnp.where(c["mask"][:, None], d, jnp.inf))
 
-    def start_check(self, c):
-        """At rest: ``(ok, segment, pair, distance)`` of the closest pair; ``ok`` is false when
-        any pair touches or penetrates (distance <= 0) or a boundary point is inside an
-        obstacle."""
-        u0 = jnp.zeros(self.mesh.n_dofs, c["length"].dtype)
-        ue, _ = self._per_segment(u0, c)
+    def start_check(self, u, c, densities):
+        """At ``u``: ``(ok, segment, pair, distance)`` of the closest pair; ``ok`` is false
+        when any pair touches or penetrates (distance <= 0), a boundary point is inside an
+        obstacle, a boundary segment crosses an obstacle's outline, or (at rest) a probe point
+        of an obstacle (disc centre, polygon vertex) lies in a solid element, i.e. the
+        obstacle is embedded in the material."""
+        ue, _ = self._per_segment(u, c)
 
         def one(ue_s, element, local):
             pa, pb = self._endpoints(ue_s, element, local)
-            inside = jnp.any(jnp.stack([o.inside(pa) | o.inside(pb)
-                                        for o in self.model.obstacles]))
-            return self._concat("distances", pa, pb), inside
+            hit = jnp.any(jnp.stack([o.inside(pa) | o.inside(pb) | o.crosses(pa, pb)
+                                     for o in self.model.obstacles]))
+            return self._concat("distances", pa, pb), hit
 
-        d, inside = jax.vmap(one)(ue, c["element"], c["local"])
+        d, hit = jax.vmap(one)(ue, c["element"], c["local"])
         d = jnp.where(c["mask"][:, None], d, jnp.inf)
-        d = jnp.where((inside & c["mask"])[:, None], jnp.minimum(d, 0.0), d)
+        d = jnp.where((hit & c["mask"])[:, None], jnp.minimum(d, 0.0), d)
         flat = jnp.argmin(d)
         seg, pair = jnp.divmod(flat, d.shape[1])
         dmin = d.reshape(-1)[flat]
+        embedded = jnp.any(self.solid_at(self._probes(), densities)) & jnp.all(u == 0)
+        dmin = jnp.where(embedded, jnp.minimum(dmin, 0.0), dmin)
         return dmin > 0, seg.astype(jnp.int32), pair.astype(jnp.int32), dmin
+
+    def _probes(self):
+        return np.concatenate([np.asarray(o.probes, float).reshape(-1, 2)
+                               for o in self.model.obstacles])
+
+    def solid_at(self, points, densities):
+        """Whether each point lies in a solid element of the rest mesh (bool ``[n]``)."""
+        m = self.mesh
+        if points.shape[0] == 0:
+            return jnp.zeros(0, bool)
+        ix = np.floor((points[:, 0] - m.x0) / m.hx).astype(int)
+        iy = np.floor((points[:, 1] - m.y0) / m.hy).astype(int)
+        on = (ix >= 0) & (ix < m.nelx) & (iy >= 0) & (iy < m.nely)
+        rho = jnp.reshape(densities, m.shape)[np.clip(iy, 0, m.nely - 1),
+                                              np.clip(ix, 0, m.nelx - 1)]
+        return jnp.asarray(on) & (rho >= self.model.solid_threshold)
 
     def outputs(self, u, c):
         """Contact outputs at ``u`` (friction with the lagged state in ``c``).
@@ -363,14 +387,7 @@ class ContactTerm:
         f_t = jnp.zeros(2, u.dtype)
         if self.model.frictional:
             ue, ur = self._per_segment(u, c)
-
-            def slide(ue_s, ur_s, element, local, beta, tang):
-                pa, pb = self._endpoints(ue_s, element, local)
-                ra, rb = self._endpoints(ur_s, element, local)
-                dg = (1.0 - beta)[:, None] * (pa - ra) + beta[:, None] * (pb - rb)
-                return jnp.sum(tang * dg, axis=-1)
-
-            y = jax.vmap(slide)(ue, ur, c["element"], c["local"], c["beta"], c["tangent"])
+            y = jax.vmap(self._slip)(ue, ur, c["element"], c["local"], c["beta"], c["tangent"])
             mag = (jnp.asarray(self.pair_mu, u.dtype) * c["lam"]
                    * friction_f1(jnp.abs(y), self.eps_v) * jnp.sign(y))
             f_t = jnp.sum(jnp.where(obj[None, :, None], mag[..., None] * c["tangent"], 0.0),
