@@ -87,6 +87,36 @@ def grasp_scene(mesh, steps, contact, dhat_rel, radial=16, delta_y=5.0, delta_x=
     return Scene(mesh, dirichlet, pad, 2, Material(), contact=model), jnp.asarray(path)
 
 
+def contact_scaling(mesh, rho, capacities, repeats=5):
+    """Cost of the rigid contact term's per-iteration work (energy, gradient, element
+    Hessians, step filter) against the number of contact segments (the capacity)."""
+    from fem_jax.contact.layer import ContactLayer
+
+    print("\n| segment capacity | energy + gradient (ms) | element Hessians (ms) "
+          "| step filter (ms) |")
+    print("|---:|---:|---:|---:|")
+    du = jnp.asarray(np.random.default_rng(0).normal(0.0, 0.01, mesh.n_dofs))
+    u = jnp.zeros(mesh.n_dofs)
+    for cap in capacities:
+        model = ContactModel((Wall((0.0, 1.0), DOMAIN[2]), Disc(DISC[:2], DISC[2], mu=0.5)),
+                             capacity=cap)
+        layer = ContactLayer.create(mesh, model, Material())
+        data = jax.jit(lambda r, lay=layer: lay.init_data(r, u, jnp.float64)[0])(rho)
+        term = layer.rigid
+        fns = (jax.jit(jax.value_and_grad(term.energy)), jax.jit(term.element_hessians),
+               jax.jit(term.max_step))
+        times = []
+        for fn, args in zip(fns, ((u, data), (u, data), (u, du, data)), strict=True):
+            jax.block_until_ready(fn(*args))
+            ts = []
+            for _ in range(repeats):
+                t = time.perf_counter()
+                jax.block_until_ready(fn(*args))
+                ts.append(time.perf_counter() - t)
+            times.append(np.median(ts) * 1e3)
+        print(f"| {cap} | {times[0]:.1f} | {times[1]:.1f} | {times[2]:.1f} |", flush=True)
+
+
 def _timed(fn, *args):
     t = time.perf_counter()
     out = jax.block_until_ready(fn(*args))
@@ -102,6 +132,7 @@ def main():
     ap.add_argument("--dhat", type=float, default=0.1, help="dhat relative to the element size")
     ap.add_argument("--cases", default="none,rigid,soft")
     ap.add_argument("--radial", type=int, default=16, help="soft disc: elements per radius")
+    ap.add_argument("--scaling", default="", help="segment capacities to time, e.g. 400,800")
     args = ap.parse_args()
     steps = tuple(int(s) for s in args.steps.split(","))
     mesh = StructuredMesh(100, 52, 50.0, 26.0, 0.0, -18.0)
@@ -109,8 +140,10 @@ def main():
     print(f"# {datetime.date.today()} {platform.machine()} {os.cpu_count()} cores, "
           f"load {os.getloadavg()[0]:.1f}; finger volume fraction {float(rho.mean()):.3f}, "
           f"steps {steps}, dhat_rel {args.dhat}")
+    if args.scaling:
+        contact_scaling(mesh, rho, [int(c) for c in args.scaling.split(",")])
     results = {}
-    for contact in args.cases.split(","):
+    for contact in [c for c in args.cases.split(",") if c]:
         scene, path = grasp_scene(mesh, steps, None if contact == "none" else contact,
                                   args.dhat, args.radial)
         sim = jax.jit(make_simulator(scene))
@@ -134,6 +167,8 @@ def main():
                       f"{float(c.length[k]):10.2f} {float(c.min_distance[k]):9.2e} "
                       f"{float(c.kappa[k]):6.0f} {int(c.friction_updates[k]):4d} "
                       f"{float(c.object_energy[k]):9.4f}")
+            if args.batch < 1:
+                continue
             batch = jnp.stack([rho] * args.batch)
             vsim = jax.jit(jax.vmap(sim, (0, None)))
             hb, tb_first, tb_warm = _timed(vsim, batch, path)

@@ -219,3 +219,40 @@ def test_contact_model_rejects_bad_options(bad):
     kw = {"obstacles": (Wall(),)} | bad
     with pytest.raises(ValueError):
         ContactModel(**kw)
+
+
+@pytest.mark.parametrize("mu, slides", [(0.5, False), (0.49, True)])
+def test_frictional_slope_with_inertia(mu, slides):
+    """A block on a rough plane inclined at tan(theta) = 0.5 under gravity (Newmark; the plane
+    horizontal, gravity tilted). mu = 0.49: it slides with a = g cos(theta) (tan(theta) - mu)
+    (within 10 %; measured -4.8 % at t = 0.2 s). mu = 0.5, the threshold itself: it holds, up to
+    the smoothed law's creep at constant speed (measured 2.9 eps_v per step), against
+    0.17 mm per step at the end of the slide."""
+    mesh = StructuredMesh(8, 2, 8.0, 2.0, y0=0.1)  # resting just at dhat = 0.1 mm
+    mat = Material(E=1.5, nu=0.45, thickness=1.0, density=1.1e-9)
+    theta, g = np.arctan(0.5), 9810.0  # g in mm/s^2
+    n_steps, dt = 20, 0.01
+    model = ContactModel((Wall((0.0, 1.0), 0.0, mu=mu),), eps_v_rel=1e-3)
+    scene = Scene(mesh, np.zeros(mesh.n_dofs, bool), np.full(mesh.n_dofs, -1, np.int32), 0, mat,
+                  inertia=True, loads=True, dt=dt, contact=model,
+                  record_dofs=2 * mesh.edge_nodes("bottom"))
+    from fem_jax.hyperelastic import ElasticTerm
+
+    mass = np.asarray(ElasticTerm.create(mesh, mat).lumped_mass(
+        {"densities": jnp.ones(mesh.shape)}))
+    f = np.zeros(mesh.n_dofs)
+    f[0::2] = mass[0::2] * g * np.sin(theta)
+    f[1::2] = -mass[1::2] * g * np.cos(theta)
+    h = jax.jit(make_simulator(scene))(jnp.ones(mesh.shape), jnp.zeros((n_steps, mesh.n_dofs)),
+                                       jnp.asarray(np.repeat(f[None], n_steps, axis=0)))
+    assert int(h.status) == NewtonStatus.CONVERGED
+    assert np.all(np.asarray(h.contact.min_distance) > 0)
+    x = np.asarray(h.u_record).mean(axis=1)
+    eps_v = 1e-3 * 1.0
+    if slides:
+        a = g * np.cos(theta) * (np.tan(theta) - mu)
+        np.testing.assert_allclose(x[-1], 0.5 * a * (n_steps * dt) ** 2, rtol=0.1)
+    else:
+        step = np.diff(x)
+        assert np.all(step[-5:] < 5 * eps_v)
+        assert step[-1] < 1.1 * step[5]  # no acceleration
