@@ -36,6 +36,7 @@ import numpy as np  # noqa: E402
 import shapely  # noqa: E402
 
 import fem_jax  # noqa: E402, F401
+from benchmarks.accuracy_vs_time import _timed  # noqa: E402
 from fem_jax.contact import ContactModel, Disc, Wall  # noqa: E402
 from fem_jax.contact.soft import SoftDisc  # noqa: E402
 from fem_jax.materials import Material  # noqa: E402
@@ -115,14 +116,6 @@ def contact_scaling(mesh, rho, capacities, repeats=5):
                 ts.append(time.perf_counter() - t)
             times.append(np.median(ts) * 1e3)
         print(f"| {cap} | {times[0]:.1f} | {times[1]:.1f} | {times[2]:.1f} |", flush=True)
-
-
-def _timed(fn, *args):
-    t = time.perf_counter()
-    out = jax.block_until_ready(fn(*args))
-    t1 = time.perf_counter()
-    out = jax.block_until_ready(fn(*args))
-    return out, t1 - t, time.perf_counter() - t1
 
 
 def main():

@@ -45,15 +45,15 @@ def test_scene_without_contact_builds_no_contact_term():
 
 
 def test_start_statuses_and_near_contact_start():
-    """A disc overlapping the body, or touching it, is refused with its pair and distance; a
-    contact boundary over capacity is refused; a disc closer than dhat at rest is simulated
-    (no NaN, the gap stays positive)."""
+    """A disc overlapping the body is refused with its pair and distance (touching and the
+    other intersections: ``test_start_check_catches_every_intersection``); a contact
+    boundary over capacity is refused; a disc closer than dhat at rest is simulated (no NaN,
+    the gap stays positive)."""
     mesh = StructuredMesh(8, 3, 8.0, 3.0)
     dirichlet, pad, path = _press(mesh, 2, 0.0)
     path = -path  # the pad lifts the body towards the disc above it
     dhat = 0.1 * 1.0
     for gap, expect in ((-0.2, NewtonStatus.START_INTERSECTING),
-                        (0.0, NewtonStatus.START_INTERSECTING),
                         (0.5 * dhat, NewtonStatus.CONVERGED)):
         disc = Disc((4.0, 3.0 + 2.0 + gap), 2.0)
         tr = np.zeros((2, 1, 2))
@@ -76,8 +76,8 @@ def test_start_statuses_and_near_contact_start():
     assert int(h.status) == NewtonStatus.CAPACITY_EXCEEDED and int(h.contact.segments) == 22
 
 
-@pytest.mark.parametrize("case", ["disc embedded", "triangle embedded", "sliver through",
-                                  "displaced into slab", "clear"])
+@pytest.mark.parametrize("case", ["disc touching", "disc embedded", "triangle embedded",
+                                  "sliver through", "displaced into slab", "clear"])
 def test_start_check_catches_every_intersection(case):
     """Intersections without a boundary node inside the obstacle: an obstacle embedded in
     solid material, a sliver crossing the body between its nodes, a start displacement ``u0``
@@ -85,6 +85,7 @@ def test_start_check_catches_every_intersection(case):
     mesh = StructuredMesh(8, 3, 8.0, 3.0)
     u0 = np.zeros(mesh.n_dofs)
     obstacle = {
+        "disc touching": Disc((4.0, 5.0), 2.0),
         "disc embedded": Disc((4.0, 1.5), 0.5),
         "triangle embedded": Polygon(np.array([[3.5, 1.2], [4.5, 1.2], [4.0, 1.8]])),
         "sliver through": Polygon(np.array([[-1.0, 0.4], [9.0, 0.4], [9.0, 0.45],

@@ -67,10 +67,10 @@ def test_barrier_energy_gradient_hessian_match_ipctk(seed):
     assert len(C) > 0
     energy = _plain_sum(V, [tuple(e) for e in E], dhat, kappa)
     xf = jnp.asarray(V.reshape(-1))
-    np.testing.assert_allclose(float(energy(xf)), val, rtol=1e-8)
-    g = np.asarray(jax.grad(energy)(xf))
+    np.testing.assert_allclose(float(jax.jit(energy)(xf)), val, rtol=1e-8)
+    g = np.asarray(jax.jit(jax.grad(energy))(xf))
     np.testing.assert_allclose(g, grad, rtol=1e-8, atol=1e-8 * np.abs(grad).max())
-    h = np.asarray(jax.hessian(energy)(xf))
+    h = np.asarray(jax.jit(jax.hessian(energy))(xf))
     np.testing.assert_allclose(h, hess, rtol=1e-8, atol=1e-8 * np.abs(hess).max())
 
 
@@ -126,12 +126,13 @@ def test_contact_term_matches_ipctk_area_weighted(seed):
     B = ipctk.BarrierPotential(dhat, kappa)
     data = {"contact": c}
     uj = jnp.asarray(u)
-    np.testing.assert_allclose(float(term.energy(uj, data)), 2 * B(C, cm, V), rtol=1e-8)
-    g = np.asarray(jax.grad(term.energy)(uj, data)).reshape(-1, 2)
+    np.testing.assert_allclose(float(jax.jit(term.energy)(uj, data)), 2 * B(C, cm, V),
+                               rtol=1e-8)
+    g = np.asarray(jax.jit(jax.grad(term.energy))(uj, data)).reshape(-1, 2)
     g_ref = 2 * B.gradient(C, cm, V).reshape(-1, 2)
     np.testing.assert_allclose(g[nodes], g_ref[: len(nodes)], rtol=1e-8,
                                atol=1e-8 * np.abs(g_ref).max())
-    K = _dense(mesh, np.asarray(term.element_hessians(uj, data)))
+    K = _dense(mesh, np.asarray(jax.jit(term.element_hessians)(uj, data)))
     dofs = np.stack([2 * nodes, 2 * nodes + 1], 1).reshape(-1)
     H_ref = 2 * B.hessian(C, cm, V).toarray()[: 2 * len(nodes), : 2 * len(nodes)]
     np.testing.assert_allclose(K[np.ix_(dofs, dofs)], H_ref, rtol=1e-8,
@@ -155,7 +156,7 @@ def test_friction_potential_matches_ipctk(seed):
     F = ipctk.FrictionPotential(term.eps_v)
     U = np.concatenate([du.reshape(-1, 2)[nodes], np.zeros((len(V_lag) - len(nodes), 2))])
     c = dict(c, u_ref=jnp.asarray(u_lag))
-    lam, beta, tang = term.lagged_friction(jnp.asarray(u_lag), c)
+    lam, beta, tang = jax.jit(term.lagged_friction)(jnp.asarray(u_lag), c)
     c = dict(c, lam=lam, beta=beta, tangent=tang)
     u = jnp.asarray(u_lag + du)
 
@@ -164,8 +165,8 @@ def test_friction_potential_matches_ipctk(seed):
             uu, {"contact": dict(c, lam=jnp.zeros_like(lam))})
 
     assert len(TC) >= 3 and float(jnp.max(lam)) > 0
-    np.testing.assert_allclose(float(friction(u)), 2 * F(TC, cm, U), rtol=1e-8)
-    g = np.asarray(jax.grad(friction)(u)).reshape(-1, 2)[nodes]
+    np.testing.assert_allclose(float(jax.jit(friction)(u)), 2 * F(TC, cm, U), rtol=1e-8)
+    g = np.asarray(jax.jit(jax.grad(friction))(u)).reshape(-1, 2)[nodes]
     g_ref = 2 * F.gradient(TC, cm, U).reshape(-1, 2)[: len(nodes)]
     np.testing.assert_allclose(g, g_ref, rtol=1e-7, atol=1e-8 * np.abs(g_ref).max())
     # The mollifier itself: f0 is C1 at eps and f0(0) = eps / 3.

@@ -3,8 +3,10 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from fem_jax.contact import ContactModel, Wall
+from fem_jax.contact.layer import ContactLayer
 from fem_jax.contact.soft import SoftDisc
 from fem_jax.coupled import coupled_solve
 from fem_jax.materials import Material
@@ -99,12 +101,22 @@ def test_soft_disc_squeezed_to_half_its_radius_and_coupled_solve_is_exact():
     np.testing.assert_allclose(np.asarray(x), x_ref, rtol=1e-7, atol=1e-9 * np.abs(x_ref).max())
 
 
-def test_soft_object_start_intersecting():
-    """A soft disc overlapping the body at rest is refused, with its distance."""
-    _, _, hist = _squeeze(0.5, 8, 5.0, 0.1, 1, gap_rel=-0.5)
-    assert int(hist.status) == NewtonStatus.START_INTERSECTING
-    assert float(hist.contact.start_distance) <= 0
-    assert int(hist.contact.start_segment) == -1
+@pytest.mark.parametrize("gap_rel, ok", [(-0.5, False), (0.0, False), (0.05, True)])
+def test_soft_object_start_check(gap_rel, ok):
+    """A soft disc overlapping or touching the body at rest is refused, with its distance;
+    one 0.05 h away is not."""
+    mesh = StructuredMesh(8, 3, 8.0, 3.0, -4.0, 0.0)
+    disc = SoftDisc((0.0, -5.0 - gap_rel * 1.0), 5.0, SOFT, n_radial=8)
+    layer = ContactLayer.create(mesh, ContactModel((FAR_WALL,), soft=disc), BODY)
+    u0 = jnp.zeros(mesh.n_dofs + disc.mesh.n_dofs)
+    _, _, start_ok, start = jax.jit(layer.init_data, static_argnums=2)(
+        jnp.ones(mesh.shape), u0, jnp.float64)
+    assert bool(start_ok) == ok
+    if ok:
+        np.testing.assert_allclose(float(start[3]), gap_rel, atol=1e-9)
+    else:
+        assert float(start[3]) <= 0
+    assert int(start[1]) == -1  # the soft object, not a rigid pair, is the closest
 
 
 def test_pair_capacity_overflow_is_a_status():
