@@ -165,8 +165,8 @@ class ContactHistory(NamedTuple):
         ``pair_capacity`` (they get no Hessian; a step that ends with any is
         ``CAPACITY_EXCEEDED``; always 0 for rigid objects).
       segments: int32, contact segments of the design.
-      start_segment, start_pair, start_distance: the closest pair at rest (segment slot, pair
-        index in obstacle order; -1, -1 for the deformable object) and its distance (mm);
+      start_segment, start_pair, start_distance: the closest pair at the start (segment slot,
+        pair index in obstacle order; -1, -1 for the deformable object) and its distance (mm);
         ``<= 0`` gives ``START_INTERSECTING``.
       object_u: ``[n_object_dofs]`` final displacement of a deformable object (mm; empty if
         rigid), on the object's mesh.
