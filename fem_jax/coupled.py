@@ -102,8 +102,8 @@ def _coupled_matvec(system, hess: CoupledHessian, springs, x):
     return y + springs * x
 
 
-def coupled_solve(system: TwoBodySystem, hess, fixed, rhs, spring_diag, *, rtol=1e-10,
-                  max_iters=400):
+def coupled_solve(system: TwoBodySystem, hess: CoupledHessian, fixed, rhs, spring_diag, *,
+                  rtol=1e-10, max_iters=400):
     """Solve ``K x = rhs`` on free DOFs, ``x = rhs`` on ``fixed`` (the contract of
     :func:`fem_jax.solvers.solve_spd`) for a two-body :class:`CoupledHessian` by PCG.
 
@@ -111,9 +111,6 @@ def coupled_solve(system: TwoBodySystem, hess, fixed, rhs, spring_diag, *, rtol=
     meets a non-positive curvature, ``INACCURATE`` if the relative residual is above ``rtol``
     after ``max_iters`` iterations.
     """
-    if not isinstance(hess, CoupledHessian):
-        hess = CoupledHessian(hess, jnp.zeros_like(hess), jnp.zeros((0, 16, 16), hess.dtype),
-                              jnp.zeros((0, 16), jnp.int32))
     n1, e1 = system.body.n_dofs, system.body.n_elements
     free = 1.0 - fixed.astype(rhs.dtype)
     el = hess.elements + hess.contact

@@ -126,11 +126,8 @@ class ContactModel:
 
 
 def _dbarrier_dx(x, xh):
-    """``db/dx`` of the barrier (mm^2); 0 outside ``(0, xh)``."""
-    inside = (x > 0) & (x < xh)
-    xs = jnp.where(inside, x, 0.5 * xh)
-    val = -2.0 * (xs - xh) * jnp.log(xs / xh) - (xs - xh) ** 2 / xs
-    return jnp.where(inside, val, 0.0)
+    """``db/dx`` of the barrier (mm^2), elementwise; 0 outside ``(0, xh)``."""
+    return jnp.vectorize(jax.grad(barrier))(x, xh)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
