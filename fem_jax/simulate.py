@@ -356,8 +356,9 @@ def make_simulator(scene: Scene):
                 res, d_old, j, _ = state
                 d_new = contact.lagged(res.u, d_old)
                 r = newton(d_new, res.u, target, force_scale, ~alive)
-                # A re-solve that fails keeps the converged solution it started from.
-                kept = r.status == NewtonStatus.CONVERGED
+                # A re-solve that fails keeps the converged solution it started from; the
+                # first solve (j = 0) is kept whatever its status.
+                kept = (r.status == NewtonStatus.CONVERGED) | (j == 0)
                 r = jax.tree_util.tree_map(lambda a, b: jnp.where(kept, a, b), r, res)
                 r = r._replace(iterations=res.iterations + r.iterations,
                                halvings=res.halvings + r.halvings,
@@ -365,16 +366,19 @@ def make_simulator(scene: Scene):
                 d_new = jax.tree_util.tree_map(lambda a, b: jnp.where(kept, a, b), d_new, d_old)
                 lam_new, lam_old = contact.normal_forces(d_new), contact.normal_forces(d_old)
                 scale = jnp.maximum(jnp.max(jnp.abs(lam_new)), jnp.finfo(dtype).tiny)
-                change = jnp.where(kept, jnp.max(jnp.abs(lam_new - lam_old)) / scale, 0.0)
+                change = jnp.where(kept & (j > 0), jnp.max(jnp.abs(lam_new - lam_old)) / scale,
+                                   jnp.where(j == 0, jnp.inf, 0.0))
                 return r, d_new, j + 1, change
 
-            # The first solve uses the lagged state of the previous step's solution.
-            d1 = contact.lagged(u, data)
-            res = newton(d1, u, target, force_scale, ~alive)
+            # One traced Newton solve serves every pass (compile time): the loop starts from a
+            # placeholder result at ``u`` whose lagged state is the previous step's solution.
+            shapes = jax.eval_shape(lambda: newton(data, u, target, force_scale, ~alive))
+            res0 = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
+            res0 = res0._replace(u=u, status=jnp.asarray(NewtonStatus.CONVERGED, jnp.int32))
             res, data, n_solves, _ = lax.while_loop(
                 lambda st: (st[2] < scene.contact.friction_iterations)
                 & (st[0].status == NewtonStatus.CONVERGED) & (st[3] > scene.contact.friction_rtol),
-                lag, (res, d1, jnp.asarray(1, jnp.int32), jnp.asarray(jnp.inf, dtype)))
+                lag, (res0, data, jnp.asarray(0, jnp.int32), jnp.asarray(jnp.inf, dtype)))
             return res, data, n_solves
 
         def step(carry, xs):
