@@ -27,14 +27,14 @@ def _field(default, *, lo=None, hi=None, lo_open=False, choices=None, doc=""):
     return dataclasses.field(default=default, metadata=meta)
 
 
-TASKS = ("mbb", "inverter", "gripper")
+TASKS = ("mbb", "inverter", "gripper", "grasp")
 
 
 @dataclasses.dataclass
 class TaskConfig:
-    name: str = _field("mbb", choices=TASKS, doc="structural benchmark")
-    nelx: int = _field(60, lo=4, doc="elements along x")
-    nely: int = _field(20, lo=2, doc="elements along y")
+    name: str = _field("mbb", choices=TASKS, doc="structural benchmark, or grasp")
+    nelx: int = _field(60, lo=4, doc="elements along x (grasp: over the domain width)")
+    nely: int = _field(20, lo=2, doc="elements along y (grasp: over the domain height)")
     volfrac: float = _field(0.3, lo=0.0, hi=1.0, lo_open=True, doc="volume-fraction limit")
     volume_objective: bool = _field(False, doc="add the volume fraction as a second objective")
 
@@ -73,6 +73,73 @@ class DescriptorConfig:
 
 
 @dataclasses.dataclass
+class GraspConfig:
+    """The grasp task's shared set-up (``docs/scenes.md``): domain, boundary nodes, gripper."""
+
+    x0: float = _field(0.0, doc="domain: left edge, the finger's base (mm)")
+    y0: float = _field(-18.0, doc="domain: bottom edge, the plane of symmetry (mm)")
+    width: float = _field(50.0, lo=0.0, lo_open=True, doc="domain width along x (mm)")
+    height: float = _field(26.0, lo=0.0, lo_open=True, doc="domain height along y (mm)")
+    fixed_x: float = _field(0.0, doc="boundary node F, fixed (mm)")
+    fixed_y: float = _field(8.0)
+    sliding_x: float = _field(0.0, doc="boundary node S, driven by delta_y (mm)")
+    sliding_y: float = _field(-6.0)
+    pad_radius: float = _field(1.0, lo=0.0, lo_open=True,
+                               doc="mesh nodes within this distance of F and S are driven (mm)")
+    delta_y: float = _field(5.0, lo=0.0, doc="closing stroke of S towards the symmetry plane (mm)")
+    clearance: float = _field(0.5, lo=0.0, doc="admissible region's gap to objects and wall (mm)")
+    E: float = _field(1.5, lo=0.0, lo_open=True, doc="gripper Young's modulus (MPa)")
+    nu: float = _field(0.45, lo=0.0, hi=0.499, doc="gripper Poisson's ratio")
+    thickness: float = _field(20.0, lo=0.0, lo_open=True, doc="out-of-plane thickness (mm)")
+    dhat_rel: float = _field(0.1, lo=0.0, lo_open=True, hi=1.0,
+                             doc="barrier reach relative to the element size")
+    soft_radial: int = _field(16, lo=2, doc="soft objects: elements across the radius")
+    newton_rtol: float = _field(1e-8, lo=0.0, lo_open=True, doc="Newton relative tolerance")
+
+
+@dataclasses.dataclass
+class ScenarioConfig:
+    """One grasp scenario (a ``[[scenario]]`` table); the four of SPEC's table by default."""
+
+    name: str = _field("f1", doc="objective name (unique)")
+    object: str = _field("disc", choices=("disc",), doc="object shape")
+    object_x: float = _field(28.0, doc="object centre (mm)")
+    object_y: float = _field(-18.0)
+    diameter: float = _field(35.0, lo=0.0, lo_open=True, doc="object diameter (mm)")
+    soft: bool = _field(False, doc="deformable object (true) or rigid")
+    object_E: float = _field(0.5, lo=0.0, lo_open=True, doc="soft object's Young's modulus (MPa)")
+    object_nu: float = _field(0.45, lo=0.0, hi=0.499, doc="soft object's Poisson's ratio")
+    mu: float = _field(0.5, lo=0.0, doc="friction coefficient gripper-object")
+    delta_x: float = _field(10.0, lo=0.0, doc="pull stroke of the base along -x (mm)")
+    objective: str = _field("area", choices=("area", "energy_pull", "pull"),
+                            doc="area: -int A dx; energy_pull: w max E_obj - int F dx; "
+                                "pull: -int F dx")
+    energy_weight: float = _field(500.0, lo=0.0, doc="w of the energy_pull objective (1/mm)")
+    contact: bool = _field(True, doc="contact with the object and the symmetry wall")
+    friction: bool = _field(True, doc="friction between gripper and object")
+    inertia: bool = _field(False, doc="Newmark dynamics instead of quasi-static steps")
+    self_contact: bool = _field(False, doc="contact of the gripper with itself")
+    close_steps: int = _field(10, lo=1, doc="load steps of the closure")
+    pull_steps: int = _field(10, lo=1, doc="load steps of the pull")
+    duration: float = _field(1.0, lo=0.0, lo_open=True, doc="simulated time (s; inertia only)")
+    newton_iters: int = _field(50, lo=1, doc="Newton iteration budget per solve")
+
+
+def default_scenarios() -> list[ScenarioConfig]:
+    """SPEC's four scenarios: large rigid, large soft, small soft, small rigid (the pin)."""
+    return [
+        ScenarioConfig("f1", object_x=28.0, diameter=35.0, soft=False, delta_x=10.0,
+                       objective="area"),
+        ScenarioConfig("f2", object_x=28.0, diameter=35.0, soft=True, delta_x=10.0,
+                       objective="energy_pull"),
+        ScenarioConfig("f3", object_x=37.0, diameter=10.0, soft=True, delta_x=16.0,
+                       objective="energy_pull"),
+        ScenarioConfig("f4", object_x=37.0, diameter=1.5, soft=False, delta_x=18.0,
+                       objective="pull"),
+    ]
+
+
+@dataclasses.dataclass
 class BudgetConfig:
     generations: int = _field(50, lo=1, doc="generations to run")
 
@@ -94,6 +161,8 @@ class Config:
     descriptor: DescriptorConfig = dataclasses.field(default_factory=DescriptorConfig)
     budget: BudgetConfig = dataclasses.field(default_factory=BudgetConfig)
     run: RunConfig = dataclasses.field(default_factory=RunConfig)
+    grasp: GraspConfig = dataclasses.field(default_factory=GraspConfig)
+    scenario: list = dataclasses.field(default_factory=default_scenarios)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -102,10 +171,17 @@ class Config:
         """The resolved configuration as TOML (what the run folder stores)."""
         lines = []
         for section, values in self.to_dict().items():
-            lines.append(f"[{section}]")
-            lines += [f"{key} = {_toml_value(v)}" for key, v in values.items()]
-            lines.append("")
+            if section in _GRASP_ONLY and self.task.name != "grasp":
+                continue
+            tables = values if isinstance(values, list) else [values]
+            for table in tables:
+                lines.append(f"[[{section}]]" if isinstance(values, list) else f"[{section}]")
+                lines += [f"{key} = {_toml_value(v)}" for key, v in table.items()]
+                lines.append("")
         return "\n".join(lines)
+
+
+_GRASP_ONLY = ("grasp", "scenario")
 
 
 def _toml_value(v) -> str:
@@ -158,26 +234,45 @@ def from_dict(data: dict) -> Config:
     for name, values in data.items():
         if name not in sections:
             raise ConfigError(f"{name}: unknown section (known: {', '.join(sections)})")
+        if name == "scenario":
+            if not (isinstance(values, list) and values
+                    and all(isinstance(v, dict) for v in values)):
+                raise ConfigError("scenario: must be a list of [[scenario]] tables")
+            built[name] = [_section(f"scenario[{i}]", ScenarioConfig, v)
+                           for i, v in enumerate(values)]
+            continue
         if not isinstance(values, dict):
             raise ConfigError(f"{name}: must be a section [{name}], got {values!r}")
-        cls = sections[name].default_factory
-        hints = typing.get_type_hints(cls)
-        fields = {f.name: f for f in dataclasses.fields(cls)}
-        kwargs = {}
-        for key, value in values.items():
-            if key not in fields:
-                raise ConfigError(f"{name}.{key}: unknown key (known: {', '.join(fields)})")
-            kwargs[key] = _check_value(f"{name}.{key}", fields[key], value, hints[key])
-        built[name] = cls(**kwargs)
+        built[name] = _section(name, sections[name].default_factory, values)
     config = Config(**built)
     _check_cross(config)
     return config
+
+
+def _section(where: str, cls, values: dict):
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    kwargs = {}
+    for key, value in values.items():
+        if key not in fields:
+            raise ConfigError(f"{where}.{key}: unknown key (known: {', '.join(fields)})")
+        kwargs[key] = _check_value(f"{where}.{key}", fields[key], value, hints[key])
+    return cls(**kwargs)
 
 
 def _check_cross(config: Config) -> None:
     a = config.algorithm
     if a.k >= a.pop_size + a.n_offspring:
         raise ConfigError(f"algorithm.k: must be < pop_size + n_offspring, got {a.k}")
+    if config.task.name == "grasp":
+        names = [s.name for s in config.scenario]
+        for i, name in enumerate(names):
+            if name in names[:i]:
+                raise ConfigError(f"scenario[{i}].name: {name!r} is used twice")
+        if a.gradient_steps:
+            raise ConfigError("algorithm.gradient_steps: gradient-assisted variation is only "
+                              "available for the structural tasks, got "
+                              f"{a.gradient_steps} with task.name = 'grasp'")
     if config.descriptor.features:
         from pdns_jax.descriptors import REGISTRY
 
@@ -189,13 +284,16 @@ def _check_cross(config: Config) -> None:
 
 
 def parse_override(text: str) -> tuple[list[str], Any]:
-    """``"section.key=value"`` → (``["section", "key"]``, value parsed as TOML, else a string)."""
+    """``"section.key=value"`` → (``["section", "key"]``, value parsed as TOML, else a string);
+    ``"scenario.NAME.key=value"`` → (``["scenario", "NAME", "key"]``, value)."""
     if "=" not in text:
         raise ConfigError(f"--set {text}: expected section.key=value")
     path, raw = text.split("=", 1)
     keys = path.strip().split(".")
-    if len(keys) != 2 or not all(keys):
-        raise ConfigError(f"--set {text}: the key must be section.key")
+    n_keys = 3 if keys[0] == "scenario" else 2
+    if len(keys) != n_keys or not all(keys):
+        form = "scenario.NAME.key" if n_keys == 3 else "section.key"
+        raise ConfigError(f"--set {text}: the key must be {form}")
     try:
         value = tomllib.loads(f"v = {raw.strip()}")["v"]
     except tomllib.TOMLDecodeError:
@@ -217,9 +315,27 @@ def load(path, overrides=()) -> Config:
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"{path}: not valid TOML: {err}") from None
     for text in overrides:
-        (section, key), value = parse_override(text)
+        keys, value = parse_override(text)
+        if keys[0] == "scenario":
+            _override_scenario(data, keys[1], keys[2], value)
+            continue
+        section, key = keys
         data.setdefault(section, {})
         if not isinstance(data[section], dict):
             raise ConfigError(f"--set {section}.{key}: {section} is not a section")
         data[section][key] = value
     return from_dict(data)
+
+
+def _override_scenario(data: dict, name: str, key: str, value) -> None:
+    """Apply ``--set scenario.NAME.key=value`` to the file's scenarios (or the defaults)."""
+    if "scenario" not in data:
+        data["scenario"] = [dataclasses.asdict(s) for s in default_scenarios()]
+    tables = data["scenario"]
+    if not isinstance(tables, list):
+        raise ConfigError("scenario: must be a list of [[scenario]] tables")
+    names = [t.get("name", ScenarioConfig.name) for t in tables if isinstance(t, dict)]
+    if name not in names:
+        raise ConfigError(f"--set scenario.{name}.{key}: no scenario named {name!r} "
+                          f"(known: {', '.join(names)})")
+    tables[names.index(name)][key] = value

@@ -36,7 +36,7 @@ from pdns_jax.operators import GraphVariation, graph_variation
 from pdns_jax.parallel import shard_batch
 from pdns_jax.refine import gradient_refiner
 from pdns_jax.results import ResultsWriter, load
-from pdns_jax.tasks import StructuralTask, make_task
+from pdns_jax.tasks import make_task
 
 
 class Tracked(NamedTuple):

@@ -159,7 +159,8 @@ class ContactTerm:
         h = min(mesh.hx, mesh.hy)
         dhat = model.dhat_rel * h
         d = 0.5 * dhat
-        slope = 2.0 * d * abs(float(_dbarrier_dx(jnp.asarray(d * d), dhat * dhat)))
+        with jax.ensure_compile_time_eval():  # static set-up, also when built inside a trace
+            slope = 2.0 * d * abs(float(_dbarrier_dx(jnp.asarray(d * d), dhat * dhat)))
         kappa_min = model.kappa_pressure * material.E / slope
         mu = np.concatenate([np.full(o.n_pairs, o.mu) for o in model.obstacles])
         obj = np.concatenate([np.full(o.n_pairs, o.is_object) for o in model.obstacles])

@@ -15,8 +15,6 @@ Lengths are in element units (the problems use unit square elements).
 from __future__ import annotations
 
 import dataclasses
-from typing import NamedTuple
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -27,6 +25,7 @@ from pdns_jax.descriptors import DEFAULT_DESCRIPTOR, DescriptorInput, check_name
 from pdns_jax.genotype import DesignSpace, Population
 from pdns_jax.graph import decode_graph, reachable
 from pdns_jax.phenotype import Rasteriser, densities, rasterise
+from pdns_jax.tasks.base import Evaluation
 
 _FACTORIES = {
     "mbb": problems.mbb_beam,
@@ -58,16 +57,6 @@ def boundary_points(problem: Problem) -> list[tuple[float, float]]:
     return [(float(x), float(y)) for x, y in points]
 
 
-class Evaluation(NamedTuple):
-    """Per-design results of one batch (leading axis: designs)."""
-
-    objectives: jax.Array  # [B, m] minimised
-    descriptors: jax.Array  # [B, d] in [0, 1]
-    constraints: jax.Array  # [B] feasible when <= 0 (see the module docstring)
-    status: jax.Array  # [B] int32 fem_jax.solvers.SolveStatus
-    overflow: jax.Array  # [B] int32 rasteriser truncation (0: exact densities)
-
-
 @dataclasses.dataclass(frozen=True, eq=False)
 class StructuralTask:
     """A structural benchmark as a graph design task (static; close over it in ``jit``)."""
@@ -83,6 +72,23 @@ class StructuralTask:
     @property
     def n_objectives(self) -> int:
         return 2 if self.volume_objective else 1
+
+    @property
+    def objective_names(self) -> tuple[str, ...]:
+        names = (self.problem.kind,)
+        return names + ("volume fraction",) if self.volume_objective else names
+
+    @property
+    def mesh(self):
+        return self.problem.mesh
+
+    @property
+    def region(self):
+        return self.rasteriser.region
+
+    @property
+    def volume_limit(self) -> float:
+        return self.problem.volfrac
 
     def design(self, nodes, alive):
         """Graph and element densities ``[nely, nelx]`` of one design."""
@@ -120,7 +126,7 @@ class StructuralTask:
         return Evaluation(objectives, desc, constraint, status, overflow)
 
 
-def make_task(config) -> StructuralTask:
+def make_structural_task(config) -> StructuralTask:
     """The task of a validated :class:`pdns_jax.config.Config`."""
     from pdns_jax.config import ConfigError
 

@@ -1,0 +1,372 @@
+"""The soft-gripper task: each design grasps the objects of several scenarios (paper section
+"Grasping cases"; geometry and objectives of SPEC's table, drawn in ``docs/scenes.md``).
+
+One finger on the design domain ``D`` (default ``[0, 50] x [-18, 8]`` mm, plane strain,
+Neo-Hookean E = 1.5 MPa, nu = 0.45, 20 mm thick) meshed by the fixed background mesh. Boundary
+nodes F (fixed) and S (driven) are graph nodes of every design and pads of mesh nodes in the
+simulation. Each scenario: closure (S moves ``delta_y`` towards the symmetry plane
+``y = y0`` in ``close_steps`` steps), then pull (F and S translate ``delta_x`` along -x in
+``pull_steps`` steps) while the object stays in place; the symmetry plane is a frictionless
+rigid wall (the mirror finger moves the same way along x). The object is a rigid disc or a soft
+half-disc on its own mesh (symmetric about the plane).
+
+Objectives (minimised, more negative is better), with ``F_pull = -sum of the pads' reactions
+along x`` (N; positive when the object holds the finger back) and ``A`` the contact area on the
+object (mm^2), integrated over the pull displacement ``s`` in [0, delta_x] (trapezoid rule over
+the pull steps, from the state at the end of closure)::
+
+    area:         -int A ds                              (mm^3)
+    energy_pull:  w * max_t E_object(t) - int F_pull ds   (N mm; w = energy_weight)
+    pull:         -int F_pull ds                          (N mm)
+
+Constraint (feasible when <= 0): ``V - V_max`` for designs whose graph links F and S and whose
+simulations all converged, with ``V`` the volume fraction of the domain; ``1 + max(V - V_max,
+0)`` otherwise, so constraint-domination ranks such designs below every feasible one. A failed
+simulation (its status is kept per scenario) scores ``max(value of its history up to the
+failure, 0)``: finite, and never better than a finger that holds nothing.
+
+Admissible region: ``D`` minus every scenario's object grown by ``clearance`` and minus the band
+of width ``clearance`` along the symmetry plane, rounded to the whole elements of the mesh that
+lie inside it (material in an element that the object or the wall cuts would start in contact
+on the staircase boundary); so every design starts intersection-free in every scenario.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import shapely
+
+from fem_jax.contact import ContactModel, Disc, Wall
+from fem_jax.contact.soft import SoftDisc
+from fem_jax.materials import Material
+from fem_jax.mesh import StructuredMesh
+from fem_jax.newton import NewtonConfig
+from fem_jax.simulate import Scene, make_simulator, pad_dirichlet
+from pdns_jax.descriptors import DEFAULT_DESCRIPTOR, DescriptorInput, check_names, descriptor
+from pdns_jax.genotype import DesignSpace, Population
+from pdns_jax.graph import decode_graph, reachable
+from pdns_jax.phenotype import Rasteriser, admissible_fraction, densities, rasterise
+from pdns_jax.tasks.base import Evaluation
+
+HISTORY_FIELDS = ("pull_force", "contact_force", "contact_area", "object_energy", "reactions",
+                  "min_distance", "iterations")
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Scenario:
+    """One grasp simulation set up on the background mesh (static).
+
+    Attributes:
+      name: objective name. spec: its :class:`pdns_jax.config.ScenarioConfig`.
+      scene: the :class:`fem_jax.simulate.Scene`. path: ``[n_steps, n_dofs]`` pad displacements.
+      base: ``[n_steps, 2]`` displacement of the base (F and S move together along x; S also
+        closes along y) at the end of each step (mm).
+      obstacle: the object (``Disc`` or ``SoftDisc``), or None without contact.
+      simulate: ``make_simulator(scene)``.
+    """
+
+    name: str
+    spec: object
+    scene: Scene
+    path: np.ndarray
+    base: np.ndarray
+    obstacle: object
+    simulate: object
+
+    @property
+    def n_steps(self) -> int:
+        return self.path.shape[0]
+
+    def pull_displacement(self) -> np.ndarray:
+        """``[pull_steps + 1]`` pull stroke ``s`` from the end of closure (mm)."""
+        return -self.base[self.spec.close_steps - 1:, 0]
+
+
+def admissible_region(setup, scenarios, mesh: StructuredMesh):
+    """The mesh-rounded admissible region (see the module docstring) as Shapely geometry."""
+    from pdns_jax.geometry import rectangle_minus_discs
+
+    bounds = (setup.x0, setup.x0 + setup.width, setup.y0 + setup.clearance,
+              setup.y0 + setup.height)
+    discs = [(s.object_x, s.object_y, 0.5 * s.diameter) for s in scenarios if s.contact]
+    region = rectangle_minus_discs(bounds, discs, clearance=setup.clearance)
+    inside = admissible_fraction(mesh, region) >= 1.0 - 1e-9
+    iy, ix = np.nonzero(inside)
+    if iy.size == 0:
+        raise ValueError("the admissible region holds no whole element of the mesh")
+    x = mesh.x0 + ix * mesh.hx
+    y = mesh.y0 + iy * mesh.hy
+    return shapely.union_all(shapely.box(x, y, x + mesh.hx, y + mesh.hy))
+
+
+def _check_scenario(i, s, setup) -> None:
+    from pdns_jax.config import ConfigError
+
+    where = f"scenario[{i}] ({s.name})"
+    xmin, xmax = setup.x0, setup.x0 + setup.width
+    ymin, ymax = setup.y0, setup.y0 + setup.height
+    r = 0.5 * s.diameter
+    gap = math.hypot(s.object_x - min(max(s.object_x, xmin), xmax),
+                     s.object_y - min(max(s.object_y, ymin), ymax))
+    if gap >= r:
+        raise ConfigError(f"{where}.object_x: the object (centre ({s.object_x}, {s.object_y}), "
+                          f"diameter {s.diameter}) lies outside the domain "
+                          f"[{xmin}, {xmax}] x [{ymin}, {ymax}]")
+    if s.soft and not math.isclose(s.object_y, setup.y0):
+        raise ConfigError(f"{where}.object_y: a soft object is a half-disc on the symmetry plane,"
+                          f" its centre must lie on y = {setup.y0}, got {s.object_y}")
+    if s.soft and not s.contact:
+        raise ConfigError(f"{where}.soft: a soft object needs contact = true")
+    if s.soft and s.inertia:
+        raise ConfigError(f"{where}.inertia: inertia with a soft object is not supported")
+    if s.self_contact:
+        raise ConfigError(f"{where}.self_contact: self-contact of the gripper is not "
+                          "implemented; set it to false")
+
+
+def build_scenario(spec, setup, mesh: StructuredMesh, material: Material) -> Scenario:
+    """The scene, pad path and object of one scenario on ``mesh``."""
+    n_close, n_pull = spec.close_steps, spec.pull_steps
+    n = n_close + n_pull
+    k = np.arange(1, n + 1)
+    close = np.minimum(k / n_close, 1.0)
+    pull = np.clip((k - n_close) / n_pull, 0.0, 1.0)
+    towards_plane = -1.0 if setup.sliding_y > setup.y0 else 1.0
+    tr = np.zeros((n, 2, 2))  # [step, pad (F, S), (x, y)]
+    tr[:, :, 0] = -spec.delta_x * pull[:, None]
+    tr[:, 1, 1] = towards_plane * setup.delta_y * close
+    pads = [mesh.nodes_near((setup.fixed_x, setup.fixed_y), setup.pad_radius),
+            mesh.nodes_near((setup.sliding_x, setup.sliding_y), setup.pad_radius)]
+    dirichlet, pad_of_dof, path = pad_dirichlet(mesh, pads, tr)
+    contact, obstacle = None, None
+    if spec.contact:
+        mu = spec.mu if spec.friction else 0.0
+        centre, radius = (spec.object_x, spec.object_y), 0.5 * spec.diameter
+        wall = Wall((0.0, 1.0), setup.y0)  # the mirror finger's plane: frictionless
+        if spec.soft:
+            obj = Material(E=spec.object_E, nu=spec.object_nu, thickness=material.thickness)
+            obstacle = SoftDisc(centre, radius, obj, n_radial=setup.soft_radial, mu=mu)
+            contact = ContactModel((wall,), dhat_rel=setup.dhat_rel, soft=obstacle)
+        else:
+            obstacle = Disc(centre, radius, mu=mu)
+            contact = ContactModel((wall, obstacle), dhat_rel=setup.dhat_rel)
+    newton = NewtonConfig(max_iters=spec.newton_iters, rtol=setup.newton_rtol)
+    scene = Scene(mesh, dirichlet, pad_of_dof, 2, material, inertia=spec.inertia,
+                  dt=spec.duration / n, newton=newton, contact=contact)
+    return Scenario(spec.name, spec, scene, path, tr[:, 1, :].copy(), obstacle,
+                    make_simulator(scene))
+
+
+def _trapezoid(y, x):
+    return jnp.sum(0.5 * (y[1:] + y[:-1]) * jnp.diff(x))
+
+
+def scenario_outputs(scenario: Scenario, hist):
+    """Objective (scalar) and history dict of one simulation (one design)."""
+    spec = scenario.spec
+    n = scenario.n_steps
+    dtype = hist.reactions.dtype
+    pull_force = -jnp.sum(hist.reactions[:, :, 0], axis=1)
+    c = hist.contact
+    if c is None:
+        zeros = jnp.zeros(n, dtype)
+        force, area, energy, dist = jnp.zeros((n, 2), dtype), zeros, zeros, zeros
+    else:
+        force, area, energy, dist = (c.force_normal + c.force_tangential, c.area,
+                                     c.object_energy, c.min_distance)
+    s = jnp.asarray(scenario.pull_displacement(), dtype)
+    first = spec.close_steps - 1
+    pull_work = _trapezoid(pull_force[first:], s)
+    if spec.objective == "area":
+        value = -_trapezoid(area[first:], s)
+    elif spec.objective == "energy_pull":
+        value = spec.energy_weight * jnp.max(energy) - pull_work
+    else:
+        value = -pull_work
+    converged = hist.status == 0
+    value = jnp.where(converged, value, jnp.maximum(jnp.nan_to_num(value), 0.0))
+    history = {"pull_force": pull_force, "contact_force": force, "contact_area": area,
+               "object_energy": energy, "reactions": hist.reactions, "min_distance": dist,
+               "iterations": hist.iterations}
+    return value, hist.status, history
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class GraspTask:
+    """Graph designs grasping the objects of ``scenarios`` (static; close over it in ``jit``)."""
+
+    scenarios: tuple
+    space: DesignSpace
+    rasteriser: Rasteriser
+    volume_limit: float
+    features: tuple[str, ...] = DEFAULT_DESCRIPTOR
+    fem_batch: int | None = None  # simulations vmapped together; None: the whole batch at once
+    name: str = "grasp"
+
+    @property
+    def n_objectives(self) -> int:
+        return len(self.scenarios)
+
+    @property
+    def objective_names(self) -> tuple[str, ...]:
+        return tuple(s.name for s in self.scenarios)
+
+    @property
+    def mesh(self) -> StructuredMesh:
+        return self.rasteriser.mesh
+
+    @property
+    def region(self):
+        return self.rasteriser.region
+
+    def design(self, nodes, alive):
+        """Graph and element densities ``[nely, nelx]`` of one design."""
+        graph = decode_graph(nodes, alive, self.space)
+        return graph, densities(graph, self.rasteriser)
+
+    def simulate(self, rho, scenario: Scenario):
+        """Objective ``[B]``, status ``[B]`` and histories of ``scenario`` for densities
+        ``[B, nely, nelx]``."""
+        path = jnp.asarray(scenario.path, rho.dtype)
+
+        def one(r):
+            return scenario_outputs(scenario, scenario.simulate(r, path))
+
+        if self.fem_batch is None:
+            return jax.vmap(one)(rho)
+        return jax.lax.map(one, rho, batch_size=self.fem_batch)
+
+    def evaluate(self, population: Population) -> Evaluation:
+        """Batched evaluation of ``population`` (``nodes [B, n_max, 4]``); jittable.
+
+        ``extras``: ``status [B, S]`` per scenario and ``histories`` ``{name: {field: [B,
+        n_steps, ...]}}`` with the fields of :data:`HISTORY_FIELDS` (N, mm^2, N mm, mm).
+        """
+        def decode(nodes, alive):
+            graph = decode_graph(nodes, alive, self.space)
+            return (graph, *rasterise(graph, self.rasteriser))
+
+        graphs, rho, overflow = jax.vmap(decode)(population.nodes, population.alive)
+        values, statuses, histories = [], [], {}
+        sim_rho = rho
+        for scenario in self.scenarios:  # a handful of different scenes, unrolled at trace time
+            value, status, history = self.simulate(sim_rho, scenario)
+            # Run the scenarios one after the other: XLA on a CPU otherwise interleaves their
+            # loops, which measured 4x slower than the sum of the separate runs.
+            sim_rho, value = jax.lax.optimization_barrier((rho, value))
+            values.append(value)
+            statuses.append(status)
+            histories[scenario.name] = history
+        objectives = jnp.stack(values, 1)
+        status = jnp.stack(statuses, 1).astype(jnp.int32)
+        failed = status != 0
+        first = jnp.take_along_axis(status, jnp.argmax(failed, 1)[:, None], 1)[:, 0]
+        volume = rho.mean(axis=(1, 2))
+        seed = jnp.arange(self.space.n_max) == 0
+        linked = jax.vmap(lambda a: reachable(a, seed)[: self.space.n_fixed].all())(
+            graphs.adjacency)
+        excess = volume - self.volume_limit
+        ok = linked & ~failed.any(1)
+        constraint = jnp.where(ok, excess, 1.0 + jnp.maximum(excess, 0.0))
+        desc = jax.vmap(lambda n, g, r: descriptor(DescriptorInput(n, g, r), self.features))(
+            population.nodes, graphs, rho)
+        extras = {"status": status, "histories": histories}
+        return Evaluation(objectives.astype(rho.dtype), desc, constraint, first, overflow,
+                          extras)
+
+
+def _polyline(points, spacing):
+    """Points along a polyline, about ``spacing`` apart, ends included."""
+    points = np.asarray(points, float)
+    out = [points[0]]
+    for a, b in zip(points[:-1], points[1:], strict=True):
+        n = max(1, int(np.ceil(np.linalg.norm(b - a) / spacing)))
+        out += [a + (b - a) * t for t in np.arange(1, n + 1) / n]
+    return np.asarray(out)
+
+
+def reference_finger(task: GraspTask, spacing: float = 4.0) -> Population:
+    """A hand-built fin-ray-like finger as one graph design (``Population`` of one) of ``task``.
+
+    Drawn for the default scenes (SPEC, "Grasping scenes"): a top band from F along the jaw
+    side, a tip pillar down to the symmetry plane behind the large disc's equator, a lower flank
+    from S following the large disc at a 2.1 mm gap, and three ribs from the flank up to the
+    band. Nodes lie about ``spacing`` mm apart along each member; every free node has the distance
+    weight that makes the edge rule link nodes up to ``1.4 spacing`` apart.
+    """
+    sp = task.space
+    xmin, xmax, ymin, ymax = sp.bounds
+    (fx, fy), (sx, sy) = (sp.to_physical(jnp.asarray(g[:2])) for g in sp.fixed_genes)
+    fx, fy, sx, sy = (float(v) for v in (fx, fy, sx, sy))
+    cx, cy, r = 28.0, ymin, 19.6
+    arc = [(cx + r * np.cos(a), cy + r * np.sin(a)) for a in np.radians(np.linspace(150, 20, 9))]
+    tip_x, top = 47.5, fy - 1.25
+    members = [  # (points, thickness weight)
+        (_polyline([(fx, fy), (fx + spacing, top), (tip_x, top)], spacing)[1:], 0.85),
+        (_polyline([(tip_x, top), (tip_x, ymin + 1.0)], spacing)[1:], 1.0),
+        (_polyline([(sx, sy), arc[0]], spacing)[1:], 0.8),
+        (_polyline(arc + [(tip_x, arc[-1][1] + 0.5)], spacing)[1:-1], 0.8),
+    ]
+    for k in (2, 4, 6):
+        p = np.asarray(arc[k])
+        members.append((_polyline([p, (p[0] + 3.0, top)], spacing)[1:-1], 0.5))
+    xy = np.concatenate([m[0] for m in members])
+    th = np.concatenate([np.full(len(m[0]), m[1]) for m in members])
+    n_free = sp.n_max - sp.n_fixed
+    if xy.shape[0] > n_free:
+        raise ValueError(f"the reference finger needs {xy.shape[0]} free nodes, the design "
+                         f"space has {n_free} (raise genotype.n_max or spacing)")
+    diag = math.hypot(xmax - xmin, ymax - ymin)
+    w_fixed = float(sp.fixed_genes[0][2])
+    # Edge rule: linked when dist < diag (d_max - w_i w_j); free-free pairs up to 1.4 spacing.
+    w_d = math.sqrt(max(sp.d_max - 1.4 * spacing / diag, 0.0))
+    nodes = np.zeros((sp.n_max, 4))
+    alive = np.zeros(sp.n_max, bool)
+    nodes[: sp.n_fixed] = np.asarray(sp.fixed_genes)
+    alive[: sp.n_fixed] = True
+    sl = slice(sp.n_fixed, sp.n_fixed + xy.shape[0])
+    nodes[sl, 0] = (xy[:, 0] - xmin) / (xmax - xmin)
+    nodes[sl, 1] = (xy[:, 1] - ymin) / (ymax - ymin)
+    nodes[sl, 2] = min(w_d, 1.0)
+    nodes[sl, 3] = th
+    alive[sl] = True
+    del w_fixed
+    return Population(jnp.asarray(np.clip(nodes, 0, 1))[None], jnp.asarray(alive)[None])
+
+
+def make_grasp_task(config) -> GraspTask:
+    """The grasp task of a validated :class:`pdns_jax.config.Config` (``task.name = "grasp"``)."""
+    from pdns_jax.config import ConfigError
+
+    setup, g, t = config.grasp, config.genotype, config.task
+    for i, s in enumerate(config.scenario):
+        _check_scenario(i, s, setup)
+    mesh = StructuredMesh(t.nelx, t.nely, setup.width, setup.height, setup.x0, setup.y0)
+    try:
+        region = admissible_region(setup, config.scenario, mesh)
+    except ValueError as err:
+        raise ConfigError(f"grasp: {err}") from None
+    points = [(setup.fixed_x, setup.fixed_y), (setup.sliding_x, setup.sliding_y)]
+    for name, p in zip(("fixed", "sliding"), points, strict=True):
+        if not region.buffer(1e-9).covers(shapely.Point(p)):
+            raise ConfigError(f"grasp.{name}_x: boundary node {name} at {p} lies outside the "
+                              "admissible region")
+    if g.n_init > g.n_max - len(points):
+        raise ConfigError(f"genotype.n_init: must be <= n_max - {len(points)} boundary nodes = "
+                          f"{g.n_max - len(points)}, got {g.n_init}")
+    bounds = (setup.x0, setup.x0 + setup.width, setup.y0, setup.y0 + setup.height)
+    space = DesignSpace.with_fixed_points(g.n_max, bounds, points, d_max=g.d_max, th_max=g.th_max)
+    material = Material(E=setup.E, nu=setup.nu, thickness=setup.thickness)
+    try:
+        scenarios = tuple(build_scenario(s, setup, mesh, material) for s in config.scenario)
+    except ValueError as err:
+        raise ConfigError(f"scenario: {err}") from None
+    features = check_names(config.descriptor.features or DEFAULT_DESCRIPTOR)
+    single_cpu = jax.default_backend() == "cpu" and jax.device_count() == 1
+    return GraspTask(scenarios, space, Rasteriser(mesh, region), t.volfrac, features,
+                     fem_batch=1 if single_cpu else None)
