@@ -195,6 +195,7 @@ def newton_solve(potential, mesh, linear_solve, data, u0, fixed, u_target,
     e0, g0 = potential.value_and_gradient(u_start, data)
     valid = valid & jnp.isfinite(e0) & jnp.all(jnp.isfinite(g0))
     g0 = jnp.where(valid, g0, 0.0)
+    e_start = jnp.where(valid, e0, 0.0)
     done0 = ~valid | converged(u_start, g0)
     state = _State(
         u=u_start, e=jnp.where(valid, e0, 0.0), g=g0, it=jnp.zeros((), jnp.int32),
@@ -284,6 +285,13 @@ def newton_solve(potential, mesh, linear_solve, data, u0, fixed, u_target,
                                 NewtonStatus.CONVERGED)),
         ).astype(jnp.int32)
         conv = accept & converged(u_new, g_new)
+        # Stationary to round-off: no step decreases E and the Newton decrement -g.d / 2 is
+        # below the round-off of the energies this solve went through (a body unloaded during
+        # the solve, where the force-relative tolerance asks for a gradient under the noise).
+        e_scale = jnp.maximum(jnp.abs(s.e), jnp.abs(e_start))
+        stationary = (lin_ok & ~step_ok & ~predictor
+                      & (-jnp.dot(g_free, d) <= 1e2 * eps * e_scale + jnp.finfo(dtype).tiny))
+        conv = conv | stationary
         status = jnp.where(conv, NewtonStatus.CONVERGED, status).astype(jnp.int32)
         return _State(
             u=jnp.where(accept, u_new, s.u), e=jnp.where(accept, e_new, s.e),

@@ -65,7 +65,8 @@ class Scene:
       coords: optional mapped reference node coordinates ``[n_nodes, 2]`` (mm).
       linear_solve: the Newton linear solver (default :func:`fem_jax.solvers.solve_spd`).
       record_dofs: int ``[n_rec]`` DOFs whose displacement is recorded after every step
-        (``History.u_record``); default none.
+        (``History.u_record``); default none. Ids ``>= mesh.n_dofs`` are the deformable
+        object's DOFs (``n_dofs + j`` is the object's DOF ``j``).
       contact: a :class:`~fem_jax.contact.ContactModel` (obstacles, barrier and friction
         options) or ``None`` for no contact at all.
     """
@@ -100,8 +101,10 @@ class Scene:
         if self.inertia and not self.material.density > 0:
             raise ValueError("Scene: inertia needs material.density > 0")
         rec = np.zeros(0, np.int64) if self.record_dofs is None else np.asarray(self.record_dofs)
-        if rec.ndim != 1 or (rec.size and (rec.min() < 0 or rec.max() >= n)):
-            raise ValueError(f"Scene: record_dofs must be 1-D DOF ids in [0, {n})")
+        soft = None if self.contact is None else getattr(self.contact, "soft", None)
+        n_rec = n + (soft.mesh.n_dofs if soft is not None else 0)
+        if rec.ndim != 1 or (rec.size and (rec.min() < 0 or rec.max() >= n_rec)):
+            raise ValueError(f"Scene: record_dofs must be 1-D DOF ids in [0, {n_rec})")
         object.__setattr__(self, "record_dofs", rec.astype(np.int64))
         if self.contact is not None and not isinstance(self.contact, ContactModel):
             raise ValueError(f"Scene: contact must be a ContactModel or None, got "
@@ -398,7 +401,7 @@ def make_simulator(scene: Scene):
             res, data, n_solves = solve_step(data, u, target, force_scale, alive)
             if contact is not None and contact.soft is not None:
                 # Missing pair Hessians explain a failed solve too: report the capacity.
-                over = alive & (contact.soft.overflow(res.u, data["contact"]) > 0)
+                over = alive & (contact.soft.overflow(res.u, data) > 0)
                 res = res._replace(status=jnp.where(
                     over, NewtonStatus.CAPACITY_EXCEEDED, res.status).astype(jnp.int32))
             ok = alive & (res.status == NewtonStatus.CONVERGED)
@@ -418,7 +421,7 @@ def make_simulator(scene: Scene):
             ub_new = u_new[:n1]
             out = (reactions(g), elastic.energy(ub_new, base), kinetic,
                    jnp.dot(f, ub_new) if scene.loads else jnp.zeros((), dtype), w_pad,
-                   ub_new[record], res.iterations, step_status)
+                   u_new[record], res.iterations, step_status)
             cout = ()
             if contact is not None:
                 o = contact.outputs(u_new, data)

@@ -114,7 +114,8 @@ class ScenarioConfig:
     objective: str = _field("area", choices=("area", "energy_pull", "pull"),
                             doc="area: -int A dx; energy_pull: w max E_obj - int F dx; "
                                 "pull: -int F dx")
-    energy_weight: float = _field(500.0, lo=0.0, doc="w of the energy_pull objective (1/mm)")
+    energy_weight: float = _field(50.0, lo=0.0, doc="w of the energy_pull objective "
+                                  "(docs/scenes.md: why 50, not the paper's 500)")
     contact: bool = _field(True, doc="contact with the object and the symmetry wall")
     friction: bool = _field(True, doc="friction between gripper and object")
     inertia: bool = _field(False, doc="Newmark dynamics instead of quasi-static steps")

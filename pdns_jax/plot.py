@@ -126,13 +126,14 @@ def _front_of(rec) -> np.ndarray:
         rec["objectives"]).all(1)
 
 
-def plot_run(run_dir, *, gallery_size: int = 6, seed: int = 0) -> list:
+def plot_run(run_dir, *, gallery_size: int = 6, seed: int = 0, frames: bool = True) -> list:
     """Plots of a finished (or interrupted) run into ``RUN_DIR/plots``; returns the paths.
 
-    ``progress.png``: hypervolume and front size over generations; ``front.png``: the final
-    population's objectives (front highlighted; objective against volume fraction for one
-    objective); ``gallery.png``: the best front design and a random sample of the others as
-    topology phenotypes.
+    ``progress.png``: hypervolume and front size over generations; ``front.png``: the last
+    logged population's objectives (front highlighted; against the volume fraction for one
+    objective, pairwise for several); ``gallery.png``: the best front design per objective and
+    a random sample of the others as topology phenotypes; for the grasp task and ``frames``,
+    ``frames_best_<objective>.png``: that design's simulations in every scenario.
     """
     import tomllib
     from pathlib import Path
@@ -173,58 +174,96 @@ def plot_run(run_dir, *, gallery_size: int = 6, seed: int = 0) -> list:
 
     rho = jax.jit(jax.vmap(lambda n, a: task.design(n, a)[1]))(last["nodes"], last["alive"])
     volume = np.asarray(rho).mean(axis=(1, 2))
-    fig, ax = plt.subplots(figsize=(4.6, 3.6))
-    if f.shape[1] == 1:
-        ax.scatter(volume[~front], f[~front, 0], s=10, color="0.6", label="population")
-        ax.scatter(volume[front], f[front, 0], s=18, color="C3", label="front")
-        ax.axvline(task.problem.volfrac, color="k", lw=0.6, ls="--", label="volume limit")
-        ax.set(xlabel="volume fraction", ylabel=f"{task.problem.kind} objective")
-        if (f[:, 0] > 0).all():
-            ax.set_yscale("log")
-    else:
-        ax.scatter(f[~front, 0], f[~front, 1], s=10, color="0.6", label="population")
-        ax.scatter(f[front, 0], f[front, 1], s=18, color="C3", label="front")
-        ax.set(xlabel="objective 1", ylabel="objective 2")
-    ax.set_title(f"{task.name}: generation {last['generation']}", fontsize=10)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
+    names = list(task.objective_names)
     paths.append(out / "front.png")
-    fig.savefig(paths[-1], dpi=130)
-    plt.close(fig)
+    _plot_front(f, front, volume, task, names, last["generation"], paths[-1])
 
     chosen = np.nonzero(front)[0]
     chosen = chosen[np.unique(f[chosen], axis=0, return_index=True)[1]]  # one per clone group
     if chosen.size == 0:
         chosen = np.argsort(f[:, 0])[:1]
-    best = chosen[np.argmin(f[chosen, 0])]
-    rest = np.random.default_rng(seed).permutation(chosen[chosen != best])[: gallery_size - 1]
-    picks = [best, *rest]
+    best = [int(chosen[np.argmin(f[chosen, j])]) for j in range(f.shape[1])]
+    picks = list(dict.fromkeys(best))
+    tags = {i: "best " + ", ".join(n for n, b in zip(names, best, strict=True) if b == i)
+            for i in picks}
+    rest = np.random.default_rng(seed).permutation([i for i in chosen if i not in picks])
+    for i in rest[: max(gallery_size - len(picks), 0)]:
+        picks.append(int(i))
+        tags[int(i)] = "front"
     cols = min(3, len(picks))
     rows = -(-len(picks) // cols)
-    mesh = task.problem.mesh
+    mesh = task.mesh
     fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, rows * (4.2 * mesh.height
                                                                       / mesh.width + 0.6)))
     axes = np.atleast_1d(axes).ravel()
+    region = task.region if task.region is not None else shapely.box(
+        mesh.x0, mesh.y0, mesh.x0 + mesh.width, mesh.y0 + mesh.height)
     for ax, i in zip(axes, picks, strict=False):
         graph = decode_graph(last["nodes"][i], last["alive"][i], task.space)
-        shape = topology(type(graph)(*(np.asarray(x) for x in graph)),
-                         shapely.box(mesh.x0, mesh.y0, mesh.x0 + mesh.width,
-                                     mesh.y0 + mesh.height))
+        shape = topology(type(graph)(*(np.asarray(x) for x in graph)), region)
         _draw_polygon(ax, shape, _MATERIAL)
         ax.set_xlim(mesh.x0, mesh.x0 + mesh.width)
         ax.set_ylim(mesh.y0, mesh.y0 + mesh.height)
         ax.set_aspect("equal")
         ax.set_xticks([])
         ax.set_yticks([])
-        tag = "best" if i == best else "front"
-        ax.set_title(f"{tag}: f = {f[i, 0]:.4g}, V = {volume[i]:.2f}", fontsize=9)
+        values = ", ".join(f"{v:.3g}" for v in f[i])
+        ax.set_title(f"{tags[i]}: f = ({values}), V = {volume[i]:.2f}", fontsize=8)
     for ax in axes[len(picks):]:
         ax.axis("off")
     fig.tight_layout()
     paths.append(out / "gallery.png")
     fig.savefig(paths[-1], dpi=130)
     plt.close(fig)
+    if task.name == "grasp" and frames:
+        from pdns_jax.scene_plot import grasp_frames
+
+        for j, (name, i) in enumerate(zip(names, best, strict=True)):
+            if best.index(i) != j:
+                continue  # the same design is the best for an earlier objective
+            paths.append(out / f"frames_best_{name}.png")
+            fig = grasp_frames(task, last["nodes"][i], last["alive"][i], path=paths[-1])
+            plt.close(fig)
     return paths
+
+
+def _plot_front(f, front, volume, task, names, generation, path) -> None:
+    """Objectives of the final population, front highlighted: against the volume fraction for
+    one objective, a scatter for two, the lower triangle of pairwise scatters for more."""
+    m = f.shape[1]
+    if m <= 2:
+        fig, ax = plt.subplots(figsize=(4.6, 3.6))
+        axes = [[ax]]
+    else:
+        fig, axes = plt.subplots(m - 1, m - 1, figsize=(2.6 * (m - 1), 2.4 * (m - 1)),
+                                 squeeze=False)
+    if m == 1:
+        ax.scatter(volume[~front], f[~front, 0], s=10, color="0.6", label="population")
+        ax.scatter(volume[front], f[front, 0], s=18, color="C3", label="front")
+        ax.axvline(task.volume_limit, color="k", lw=0.6, ls="--", label="volume limit")
+        ax.set(xlabel="volume fraction", ylabel=names[0])
+        if (f[:, 0] > 0).all():
+            ax.set_yscale("log")
+        ax.legend(fontsize=8)
+    else:
+        for r in range(1, m):
+            for c in range(m - 1):
+                ax = axes[r - 1][c]
+                if c >= r:
+                    ax.axis("off")
+                    continue
+                ax.scatter(f[~front, c], f[~front, r], s=8, color="0.6", label="population")
+                ax.scatter(f[front, c], f[front, r], s=14, color="C3", label="front")
+                ax.tick_params(labelsize=7)
+                if r == m - 1:
+                    ax.set_xlabel(names[c], fontsize=8)
+                if c == 0:
+                    ax.set_ylabel(names[r], fontsize=8)
+        axes[0][0].legend(fontsize=7)
+    fig.suptitle(f"{task.name}: generation {generation}", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
 
 
 def main(argv=None) -> int:

@@ -8,7 +8,9 @@ Schema (``docs/results.md``)::
         constraints [N], status [N], overflow [N], fitness [N]
     /front                  the final feasible non-dominated designs (same datasets) plus
         densities [F, nely, nelx]; attrs: nelx, nely, element_width, element_height, x0, y0,
-        row_order ("row 0 is the bottom row (smallest y)")
+        row_order ("row 0 is the bottom row (smallest y)"), objective_names
+    /front/extras/...       the task's per-design extras as nested groups (grasp:
+        status [F, S] per scenario, histories/<scenario>/<field> [F, n_steps, ...])
 
 Every write goes to a temporary copy that is flushed, synced and renamed over the file, so a run
 killed at any moment leaves the last complete file behind.
@@ -45,6 +47,18 @@ def _write_fields(group, record: dict) -> None:
         value = np.asarray(value)
         kwargs = _COMPRESS if value.size > 64 else {}
         group.create_dataset(name, data=value, **kwargs)
+
+
+def _write_tree(group, tree: dict) -> None:
+    for name, value in tree.items():
+        if isinstance(value, dict):
+            _write_tree(group.create_group(str(name)), value)
+        else:
+            _write_fields(group, {str(name): value})
+
+
+def _read_tree(group) -> dict:
+    return {k: _read_tree(v) if isinstance(v, h5py.Group) else v[()] for k, v in group.items()}
 
 
 class ResultsWriter:
@@ -86,8 +100,10 @@ class ResultsWriter:
                 del f["front"]
         _atomic(self.path, write)
 
-    def write_front(self, record: dict, densities: np.ndarray, mesh) -> None:
-        """Store the final front: its designs and their density fields with the mesh layout."""
+    def write_front(self, record: dict, densities: np.ndarray, mesh, *, extras=None,
+                    objective_names=()) -> None:
+        """Store the final front: its designs, their density fields with the mesh layout, and
+        the task's ``extras`` (a nested dict of arrays with leading axis F)."""
         def write(f):
             if "front" in f:
                 del f["front"]
@@ -97,7 +113,10 @@ class ResultsWriter:
             group.attrs.update(
                 nelx=mesh.nelx, nely=mesh.nely, element_width=mesh.hx, element_height=mesh.hy,
                 x0=mesh.x0, y0=mesh.y0, row_order="row 0 is the bottom row (smallest y)",
+                objective_names=[str(n) for n in objective_names],
             )
+            if extras:
+                _write_tree(group.create_group("extras"), extras)
         _atomic(self.path, write)
 
 
@@ -105,7 +124,8 @@ def load(path) -> dict:
     """Read a results file (or a run folder holding ``results.h5``) into NumPy arrays.
 
     Returns ``{"attrs": {...}, "generations": [ {"generation", "n_evals", fields...}, ...],
-    "front": {fields..., "densities", "mesh": {...}} or None}``, generations in order.
+    "front": {fields..., "densities", "mesh": {...}[, "extras": {...}]} or None}``,
+    generations in order.
     """
     path = Path(path)
     if path.is_dir():
@@ -121,7 +141,7 @@ def load(path) -> dict:
                 rec.update(generation=int(g.attrs["generation"]), n_evals=int(g.attrs["n_evals"]))
                 out["generations"].append(rec)
             if "front" in f:
-                front = {k: f["front"][k][()] for k in f["front"]}
+                front = _read_tree(f["front"])
                 front["mesh"] = dict(f["front"].attrs)
                 out["front"] = front
     except OSError as err:

@@ -1,6 +1,7 @@
 """The main job: ``python -m pdns_jax.run --config FILE [--resume] [--out DIR] [--set k=v ...]``.
 
-Runs Pareto Dominated Novelty Search on a structural task and writes the run folder::
+Runs Pareto Dominated Novelty Search on a task (a structural benchmark or the soft-gripper grasp
+task, :mod:`pdns_jax.tasks`) and writes the run folder::
 
     DIR/config.toml      the resolved configuration
     DIR/checkpoints/N    orbax checkpoints of the engine state (every ``run.checkpoint_every``
@@ -20,7 +21,7 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -40,14 +41,15 @@ from pdns_jax.tasks import make_task
 
 
 class Tracked(NamedTuple):
-    """Genotype of the engine plus the evaluation codes that travel with each individual."""
+    """Genotype of the engine plus the evaluation results that travel with each individual."""
 
     population: Population
     status: jax.Array  # [N] int32 solver status of the last evaluation
     overflow: jax.Array  # [N] int32 rasteriser truncation
+    extras: Any = None  # the task's per-design extras (grasp: per-scenario histories)
 
 
-def build_engine(config, task: StructuralTask) -> PDNS:
+def build_engine(config, task) -> PDNS:
     a = config.algorithm
     rates = {k: getattr(a, k) for k in (
         "p_crossover", "p_position", "p_w_d", "p_w_th", "p_add", "p_remove", "p_split",
@@ -60,20 +62,28 @@ def build_engine(config, task: StructuralTask) -> PDNS:
         if refine is not None:
             children = refine(children)
         zeros = jnp.zeros_like(parents.status)
-        return Tracked(children, zeros, zeros)
+        return Tracked(children, zeros, zeros, jax.tree_util.tree_map(jnp.zeros_like,
+                                                                      parents.extras))
 
     return PDNS(pop_size=a.pop_size, variation=variation, n_offspring=a.n_offspring, k=a.k,
                 kappa=a.kappa)
 
 
-def evaluator(task: StructuralTask):
-    """Batched evaluation, sharded over the local devices along the population axis."""
+_EVALUATORS: dict = {}
 
-    def evaluate(genotypes: Tracked):
-        ev = shard_batch(task.evaluate, genotypes.population)
-        return genotypes._replace(status=ev.status, overflow=ev.overflow), ev
 
-    return evaluate
+def evaluator(task):
+    """Jitted batched evaluation ``population -> Evaluation``, sharded over the local devices
+    along the population axis. It is compiled on its own (once per batch size and task), so
+    the initial population, every generation and a resume in the same process share one
+    compiled simulation."""
+    if task not in _EVALUATORS:
+        _EVALUATORS[task] = jax.jit(lambda population: shard_batch(task.evaluate, population))
+    return _EVALUATORS[task]
+
+
+def _tracked(population: Population, ev) -> Tracked:
+    return Tracked(population, ev.status, ev.overflow, ev.extras)
 
 
 def initial_state(config, task, engine, evaluate, *, shape_only: bool = False) -> EngineState:
@@ -83,27 +93,31 @@ def initial_state(config, task, engine, evaluate, *, shape_only: bool = False) -
     k_pop, k_run = jax.random.split(key)
     n = config.algorithm.pop_size
     pop = random_population(k_pop, task.space, n, config.genotype.n_init)
-    zeros = jnp.zeros(n, jnp.int32)
-
-    @jax.jit
-    def init(pop):
-        tracked, ev = evaluate(Tracked(pop, zeros, zeros))
-        return engine.init_evaluated(k_run, tracked, ev.objectives, ev.descriptors,
-                                     ev.constraints)
-
-    return jax.eval_shape(init, pop) if shape_only else init(pop)
+    init = jax.jit(lambda pop, ev: engine.init_evaluated(k_run, _tracked(pop, ev), ev.objectives,
+                                                         ev.descriptors, ev.constraints))
+    if shape_only:
+        return jax.eval_shape(init, pop, jax.eval_shape(evaluate, pop))
+    return init(pop, evaluate(pop))
 
 
 def generation_fn(engine: PDNS, evaluate):
-    """Jitted ``state -> state``: one generation (the state's key drives all randomness)."""
+    """``state -> state``: one generation (the state's key drives all randomness): jitted
+    selection and variation, the jitted evaluation, jitted competition and truncation."""
 
     @jax.jit
-    def generation(state: EngineState) -> EngineState:
+    def ask(state: EngineState):
         key, k_ask = jax.random.split(jax.random.wrap_key_data(state.key))
         offspring = engine.ask(k_ask, state)
-        offspring, ev = evaluate(offspring)
-        state = state._replace(key=jax.random.key_data(key))
-        return engine.tell(state, offspring, ev.objectives, ev.descriptors, ev.constraints)
+        return state._replace(key=jax.random.key_data(key)), offspring.population
+
+    @jax.jit
+    def tell(state: EngineState, population, ev) -> EngineState:
+        return engine.tell(state, _tracked(population, ev), ev.objectives, ev.descriptors,
+                           ev.constraints)
+
+    def generation(state: EngineState) -> EngineState:
+        state, population = ask(state)
+        return tell(state, population, evaluate(population))
 
     return generation
 
@@ -262,13 +276,15 @@ def _run(config, task, out, resume, stop_after, interrupt, checkpoints) -> Path:
     return out
 
 
-def finish(task: StructuralTask, state: EngineState, writer: ResultsWriter, out: Path) -> None:
-    """Write the final front (with density fields) and the plots."""
+def finish(task, state: EngineState, writer: ResultsWriter, out: Path) -> None:
+    """Write the final front (with density fields and the task's extras) and the plots."""
     front = np.nonzero(np.asarray(front_mask(state)))[0]
     rec = {k: v[front] for k, v in record(state).items()}
     pop = Population(jnp.asarray(rec["nodes"]), jnp.asarray(rec["alive"]))
     rho = jax.jit(jax.vmap(lambda n, a: task.design(n, a)[1]))(pop.nodes, pop.alive)
-    writer.write_front(rec, np.asarray(rho), task.problem.mesh)
+    extras = jax.tree_util.tree_map(lambda x: np.asarray(x)[front], state.genotypes.extras)
+    writer.write_front(rec, np.asarray(rho), task.mesh, extras=extras,
+                       objective_names=list(task.objective_names))
     from pdns_jax.plot import plot_run
 
     plot_run(out)

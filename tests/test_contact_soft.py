@@ -19,12 +19,14 @@ SOFT = Material(E=0.5, nu=0.45, thickness=1.0)
 FAR_WALL = Wall((0.0, 1.0), -100.0)
 
 
-def _squeeze(h, m, R, delta, n, mu=0.0, gap_rel=0.05, **model):
-    """A block (8 x 3 mm, elements h) lowered by ``delta`` onto a soft half-disc below it."""
+def _squeeze(h, m, R, delta, n, mu=0.0, gap_rel=0.05, tr=None, **model):
+    """A block (8 x 3 mm, elements h) lowered by ``delta`` onto a soft half-disc below it in
+    ``n`` steps (or moved along the pad translations ``tr [n_steps, 1, 2]``)."""
     mesh = StructuredMesh(int(round(8.0 / h)), int(round(3.0 / h)), 8.0, 3.0, -4.0, 0.0)
     disc = SoftDisc((0.0, -R - gap_rel * h), R, SOFT, n_radial=m, mu=mu)
-    tr = np.zeros((n, 1, 2))
-    tr[:, 0, 1] = -np.linspace(0.0, delta, n + 1)[1:]
+    if tr is None:
+        tr = np.zeros((n, 1, 2))
+        tr[:, 0, 1] = -np.linspace(0.0, delta, n + 1)[1:]
     dirichlet, pad, path = pad_dirichlet(mesh, [mesh.edge_nodes("top")], tr)
     scene = Scene(mesh, dirichlet, pad, 1, BODY,
                   contact=ContactModel((FAR_WALL,), soft=disc, **model))
@@ -51,6 +53,24 @@ def test_two_body_hertz_width_converges():
         a_hertz = np.sqrt(4.0 * p * 10.0 / (np.pi * e_star))
         errs.append(float(c.length[-1]) / 2.0 / a_hertz - 1.0)
     assert abs(errs[1]) < 0.1 and abs(errs[1]) < 0.6 * abs(errs[0]), errs
+
+
+@pytest.mark.parametrize("lift", [0.5, 1.0])
+def test_frictional_soft_contact_that_separates_converges(lift):
+    """A block pressed 0.4 mm into a frictional soft disc, then lifted by ``lift`` while
+    sliding 0.5 mm: the pairs that separate keep their lagged friction for that step, so their
+    Hessians must stay in the solve (without them this step ran out of its Newton budget);
+    after the lift nothing touches and no force remains."""
+    tr = np.zeros((4, 1, 2))
+    tr[:3, 0, 1] = -np.array([0.2, 0.3, 0.4])
+    tr[3, 0] = (0.5, lift - 0.4)  # ends lift - 0.4 mm above the start: separated
+    _, _, hist = _squeeze(0.5, 8, 5.0, 0.0, 4, mu=0.5, tr=tr)
+    assert int(hist.status) == NewtonStatus.CONVERGED
+    assert -float(hist.reactions[2, 0, 1]) > 0.05
+    c = hist.contact
+    assert np.all(np.asarray(c.min_distance) > 0)
+    assert float(c.min_distance[-1]) > 0.1
+    np.testing.assert_allclose(np.asarray(hist.reactions[-1]), 0.0, atol=1e-6)
 
 
 def test_soft_disc_squeezed_to_half_its_radius_and_coupled_solve_is_exact():

@@ -166,7 +166,7 @@ class ContactLayer:
                 "min_distance": jnp.minimum(o["min_distance"], s["min_distance"]),
                 "object_energy": self.object_elastic.energy(
                     obj_u, {"densities": data["object_densities"]}),
-                "pair_overflow": self.soft.overflow(u, data["contact"])}
+                "pair_overflow": self.soft.overflow(u, data)}
 
     def update_kappa(self, kappa, d_min, d_prev):
         return self.rigid.update_kappa(kappa, d_min, d_prev)

@@ -237,15 +237,26 @@ class SoftContactTerm:
         d2 = jnp.min(self._sq(*self._points(u, c)), axis=-1)
         return jnp.where(c["mask"][:, None], d2, jnp.inf)
 
+    def _needed(self, u, data):
+        """Squared pair distances ``[S1 * S2]`` and which pairs carry energy: within dhat, or
+        holding lagged friction (a pair that separates keeps its lagged friction force for the
+        rest of the load step, so it needs its Hessian too)."""
+        c = data["contact"]
+        d2 = self._distances(u, c).reshape(-1)
+        lagged = jnp.zeros_like(d2, bool)
+        if self.frictional:
+            lagged = jnp.any(data["soft"]["lam"] > 0, axis=-1).reshape(-1)
+        return d2, (d2 < self.dhat ** 2) | lagged
+
     def element_hessians(self, u, data):
-        """:class:`CoupledHessian` of the ``pair_capacity`` closest segment pairs."""
+        """:class:`CoupledHessian` of the ``pair_capacity`` closest pairs that carry energy."""
         c, s = data["contact"], data["soft"]
         n1, n2 = c["element"].shape[0], self.n_obj_segments
-        d2 = self._distances(u, c).reshape(-1)
+        d2, needed = self._needed(u, data)
         k = min(self.pair_capacity, n1 * n2)
-        _, idx = jax.lax.top_k(-d2, k)
+        _, idx = jax.lax.top_k(-jnp.where(needed, d2, jnp.inf), k)
         i, j = jnp.divmod(idx, n2)
-        active = d2[idx] < self.dhat ** 2
+        active = needed[idx]
         bd, od = self._dofs(c)
         dofs = jnp.concatenate([bd[i], od[j]], axis=1)  # [k, 16]
         eo = jnp.asarray(self.obj_element)[j]
@@ -268,9 +279,9 @@ class SoftContactTerm:
         pairs = h.at[:, :8, :8].set(0.0).at[:, 8:, 8:].set(0.0)
         return CoupledHessian(jnp.zeros((n_el, 8, 8), u.dtype), contact, pairs, dofs)
 
-    def overflow(self, u, c):
-        """Active segment pairs beyond ``pair_capacity`` (int32, 0 when all fit)."""
-        n_active = jnp.sum(self._distances(u, c) < self.dhat ** 2)
+    def overflow(self, u, data):
+        """Segment pairs that carry energy beyond ``pair_capacity`` (int32, 0 when all fit)."""
+        n_active = jnp.sum(self._needed(u, data)[1])
         return jnp.maximum(n_active - self.pair_capacity, 0).astype(jnp.int32)
 
     def max_step(self, u, du, data):

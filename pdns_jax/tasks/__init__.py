@@ -12,15 +12,24 @@ from pdns_jax.tasks.structural import StructuralTask, boundary_points
 __all__ = ["Evaluation", "StructuralTask", "GraspTask", "boundary_points", "make_task"]
 
 
+_TASKS: dict = {}
+
+
 def make_task(config):
-    """The task of a validated :class:`pdns_jax.config.Config`."""
-    if config.task.name == "grasp":
-        from pdns_jax.tasks.grasp import make_grasp_task
+    """The task of a validated :class:`pdns_jax.config.Config`.
 
-        return make_grasp_task(config)
-    from pdns_jax.tasks.structural import make_structural_task
-
-    return make_structural_task(config)
+    Tasks are cached per defining settings (task, genotype, descriptor, grasp set-up,
+    scenarios), so a resumed or repeated run in the same process reuses its compiled
+    simulations.
+    """
+    key = repr((config.task, config.genotype, config.descriptor, config.grasp, config.scenario))
+    if key not in _TASKS:
+        if config.task.name == "grasp":
+            from pdns_jax.tasks.grasp import make_grasp_task as build
+        else:
+            from pdns_jax.tasks.structural import make_structural_task as build
+        _TASKS[key] = build(config)
+    return _TASKS[key]
 
 
 def __getattr__(name):

@@ -290,53 +290,58 @@ def _polyline(points, spacing):
     return np.asarray(out)
 
 
-def reference_finger(task: GraspTask, spacing: float = 4.0) -> Population:
-    """A hand-built fin-ray-like finger as one graph design (``Population`` of one) of ``task``.
+def chain_design(space: DesignSpace, members, spacing: float) -> Population:
+    """One hand-built graph design (``Population`` of one) from polylines in mm.
 
-    Drawn for the default scenes (SPEC, "Grasping scenes"): a top band from F along the jaw
-    side, a tip pillar down to the symmetry plane behind the large disc's equator, a lower flank
-    from S following the large disc at a 2.1 mm gap, and three ribs from the flank up to the
-    band. Nodes lie about ``spacing`` mm apart along each member; every free node has the distance
-    weight that makes the edge rule link nodes up to ``1.4 spacing`` apart.
+    ``members``: ``[(points [(x, y), ...], w_th), ...]``; nodes are placed about ``spacing`` mm
+    apart along each polyline (its first point is skipped, so a member can start at a node of
+    another, such as F or S), all with the distance weight that makes the edge rule link free
+    nodes up to ``1.2 spacing`` apart (``dist < L (d_max - w_i w_j)``).
     """
-    sp = task.space
-    xmin, xmax, ymin, ymax = sp.bounds
-    (fx, fy), (sx, sy) = (sp.to_physical(jnp.asarray(g[:2])) for g in sp.fixed_genes)
-    fx, fy, sx, sy = (float(v) for v in (fx, fy, sx, sy))
-    cx, cy, r = 28.0, ymin, 19.6
-    arc = [(cx + r * np.cos(a), cy + r * np.sin(a)) for a in np.radians(np.linspace(150, 20, 9))]
-    tip_x, top = 47.5, fy - 1.25
-    members = [  # (points, thickness weight)
-        (_polyline([(fx, fy), (fx + spacing, top), (tip_x, top)], spacing)[1:], 0.85),
-        (_polyline([(tip_x, top), (tip_x, ymin + 1.0)], spacing)[1:], 1.0),
-        (_polyline([(sx, sy), arc[0]], spacing)[1:], 0.8),
-        (_polyline(arc + [(tip_x, arc[-1][1] + 0.5)], spacing)[1:-1], 0.8),
-    ]
-    for k in (2, 4, 6):
-        p = np.asarray(arc[k])
-        members.append((_polyline([p, (p[0] + 3.0, top)], spacing)[1:-1], 0.5))
-    xy = np.concatenate([m[0] for m in members])
-    th = np.concatenate([np.full(len(m[0]), m[1]) for m in members])
-    n_free = sp.n_max - sp.n_fixed
+    xmin, xmax, ymin, ymax = space.bounds
+    xy = np.concatenate([_polyline(m, spacing)[1:] for m, _ in members])
+    th = np.concatenate([np.full(len(_polyline(m, spacing)) - 1, w) for m, w in members])
+    n_free = space.n_max - space.n_fixed
     if xy.shape[0] > n_free:
-        raise ValueError(f"the reference finger needs {xy.shape[0]} free nodes, the design "
-                         f"space has {n_free} (raise genotype.n_max or spacing)")
+        raise ValueError(f"the design needs {xy.shape[0]} free nodes, the design space has "
+                         f"{n_free} (raise genotype.n_max or the spacing)")
     diag = math.hypot(xmax - xmin, ymax - ymin)
-    w_fixed = float(sp.fixed_genes[0][2])
-    # Edge rule: linked when dist < diag (d_max - w_i w_j); free-free pairs up to 1.4 spacing.
-    w_d = math.sqrt(max(sp.d_max - 1.4 * spacing / diag, 0.0))
-    nodes = np.zeros((sp.n_max, 4))
-    alive = np.zeros(sp.n_max, bool)
-    nodes[: sp.n_fixed] = np.asarray(sp.fixed_genes)
-    alive[: sp.n_fixed] = True
-    sl = slice(sp.n_fixed, sp.n_fixed + xy.shape[0])
+    w_d = math.sqrt(max(space.d_max - 1.2 * spacing / diag, 0.0))
+    nodes = np.zeros((space.n_max, 4))
+    alive = np.zeros(space.n_max, bool)
+    nodes[: space.n_fixed] = np.asarray(space.fixed_genes)
+    alive[: space.n_fixed + xy.shape[0]] = True
+    sl = slice(space.n_fixed, space.n_fixed + xy.shape[0])
     nodes[sl, 0] = (xy[:, 0] - xmin) / (xmax - xmin)
     nodes[sl, 1] = (xy[:, 1] - ymin) / (ymax - ymin)
     nodes[sl, 2] = min(w_d, 1.0)
     nodes[sl, 3] = th
-    alive[sl] = True
-    del w_fixed
-    return Population(jnp.asarray(np.clip(nodes, 0, 1))[None], jnp.asarray(alive)[None])
+    return Population(jnp.asarray(np.clip(nodes, 0.0, 1.0))[None], jnp.asarray(alive)[None])
+
+
+def reference_finger(task: GraspTask, spacing: float = 4.0) -> Population:
+    """A hand-built fin-ray-like finger as one graph design of ``task`` (``Population`` of one).
+
+    Drawn for the default scenes (SPEC, "Grasping scenes"): a top band from F along the jaw
+    side, a tip pillar down to the symmetry plane behind the large disc's equator, a lower flank
+    from S following the large disc at a 2.1 mm gap, and three ribs from the flank up to the
+    band (:func:`chain_design`).
+    """
+    sp = task.space
+    ymin = sp.bounds[2]
+    (fx, fy), (sx, sy) = (tuple(float(v) for v in sp.to_physical(jnp.asarray(g[:2])))
+                          for g in sp.fixed_genes)
+    cx, r = 28.0, 19.6
+    arc = [(cx + r * np.cos(a), ymin + r * np.sin(a)) for a in np.radians(np.linspace(150, 20, 9))]
+    tip_x, top = 47.5, fy - 1.25
+    members = [  # (polyline, thickness weight); each starts at a node of another member
+        ([(fx, fy), (fx + spacing, top), (tip_x, top)], 0.75),
+        ([(tip_x, top), (tip_x, ymin + 1.0)], 0.9),
+        ([(sx, sy), arc[0]], 0.7),
+        (arc, 0.7),  # its last node lies 1.1 mm from the pillar's axis
+    ]
+    members += [([arc[k], (arc[k][0] + 3.0, top - 1.0)], 0.45) for k in (2, 4, 6)]
+    return chain_design(sp, members, spacing)
 
 
 def make_grasp_task(config) -> GraspTask:

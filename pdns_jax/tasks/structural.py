@@ -15,6 +15,7 @@ Lengths are in element units (the problems use unit square elements).
 from __future__ import annotations
 
 import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np

@@ -1,0 +1,233 @@
+"""The grasp task: scenes from the config, the reference finger in all four scenarios,
+objectives, failures and the volume constraint, batch-order invariance."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from pdns_jax import config as config_lib
+from pdns_jax.config import ConfigError
+from pdns_jax.genotype import Population
+from pdns_jax.tasks import make_task
+from pdns_jax.tasks.grasp import chain_design, reference_finger
+
+# 1 mm elements, short load paths, coarse soft objects: the same scenes at test cost.
+SMALL = {"task": {"name": "grasp", "nelx": 50, "nely": 26},
+         "genotype": {"n_max": 48, "th_max": 3.0},
+         "grasp": {"soft_radial": 6, "newton_rtol": 1e-6}}
+STEPS = {"f1": (3, 4), "f2": (3, 4), "f3": (3, 5), "f4": (3, 6)}
+
+
+def small_config(**sections):
+    data = {k: dict(v) for k, v in SMALL.items()}
+    for k, v in sections.items():
+        data.setdefault(k, {}).update(v)
+    config = config_lib.from_dict(data)
+    for s in config.scenario:
+        s.close_steps, s.pull_steps = STEPS[s.name]
+    return config
+
+
+def _concat(*pops):
+    return Population(jnp.concatenate([p.nodes for p in pops]),
+                      jnp.concatenate([p.alive for p in pops]))
+
+
+@pytest.fixture(scope="module")
+def task():
+    return make_task(small_config())
+
+
+@pytest.fixture(scope="module")
+def designs(task):
+    """Reference finger, a finger that never reaches any object (a link from S up to F along
+    the base), and the reference finger made thicker than the volume limit allows."""
+    ref = reference_finger(task)
+    sp = task.space
+    idle = chain_design(sp, [([(0.0, -6.0), (2.0, -2.0), (2.0, 4.0), (0.0, 8.0)], 0.6)], 3.0)
+    heavy = ref._replace(nodes=ref.nodes.at[0, sp.n_fixed:, 3].set(1.0))
+    return _concat(ref, idle, heavy)
+
+
+@pytest.fixture(scope="module")
+def evaluated(task, designs):
+    evaluate = jax.jit(task.evaluate)
+    return evaluate, jax.tree_util.tree_map(np.asarray, evaluate(designs))
+
+
+def test_reference_finger_grasps_every_object(task, evaluated):
+    """Non-zero pull force in each scenario, finite objectives of the expected sign, no
+    failure, nothing interpenetrating at any step."""
+    _, ev = evaluated
+    assert ev.status[0] == 0 and np.all(ev.extras["status"][0] == 0)
+    f = ev.objectives[0]
+    assert np.all(np.isfinite(f)), f
+    assert f[0] < 0 and f[3] < 0  # -int A ds and -int F ds
+    for sc in task.scenarios:
+        h = ev.extras["histories"][sc.name]
+        assert h["pull_force"][0].max() > 0.02, (sc.name, h["pull_force"][0])
+        assert np.all(h["min_distance"][0] > 0), sc.name
+    for j in (1, 2):  # energy_pull: a held soft object, not crushed
+        h = ev.extras["histories"][task.scenarios[j].name]
+        assert h["object_energy"][0].max() > 0
+        assert f[j] < 0, f
+    assert ev.constraints[0] <= 0
+
+
+def test_idle_finger_scores_zero_and_is_dominated(evaluated):
+    """No contact: the pads' reactions cancel (pull force zero to the Newton tolerance, 1e-6
+    of the pad forces), no contact area, objectives zero."""
+    _, ev = evaluated
+    assert np.all(ev.extras["status"][1] == 0)
+    for h in ev.extras["histories"].values():
+        pad_force = np.abs(h["reactions"][1]).max()
+        assert pad_force > 1e-3  # the link is stretched by the closure
+        np.testing.assert_allclose(h["pull_force"][1], 0.0, atol=1e-4 * pad_force)
+        np.testing.assert_array_equal(h["contact_area"][1], 0.0)
+    np.testing.assert_allclose(ev.objectives[1], 0.0, atol=1e-3)
+    assert ev.constraints[1] <= 0
+    ref, idle = ev.objectives[0], ev.objectives[1]
+    assert np.all(ref <= idle) and np.any(ref < idle)
+
+
+def test_over_the_volume_limit_is_infeasible(task, designs, evaluated):
+    """The constraint is V - V_max for a linked design whose simulations converged."""
+    _, ev = evaluated
+    rho = jax.vmap(lambda n, a: task.design(n, a)[1])(designs.nodes, designs.alive)
+    volume = np.asarray(rho).mean(axis=(1, 2))
+    assert volume[2] > task.volume_limit > volume[0]
+    np.testing.assert_allclose(ev.constraints, volume - task.volume_limit, rtol=1e-12)
+
+
+def test_objectives_do_not_depend_on_batch_order(designs, evaluated):
+    evaluate, ev = evaluated
+    order = np.array([2, 0, 1])
+    shuffled = jax.tree_util.tree_map(lambda x: x[order], designs)
+    again = jax.tree_util.tree_map(np.asarray, evaluate(shuffled))
+    np.testing.assert_array_equal(again.objectives, ev.objectives[order])
+    np.testing.assert_array_equal(again.constraints, ev.constraints[order])
+    np.testing.assert_array_equal(again.extras["status"], ev.extras["status"][order])
+
+
+def test_failed_simulation_gets_its_status_and_the_worst_treatment(task):
+    """A Newton budget of 2 iterations cannot follow the closure: BUDGET_EXHAUSTED, finite
+    objectives no better than holding nothing, infeasible."""
+    config = small_config()
+    config.scenario = [dataclasses.replace(config.scenario[0], newton_iters=2)]
+    failing = make_task(config)
+    ev = jax.jit(failing.evaluate)(reference_finger(failing))
+    assert int(ev.status[0]) == 1 and int(ev.extras["status"][0, 0]) == 1
+    assert np.all(np.isfinite(np.asarray(ev.objectives))) and float(ev.objectives[0, 0]) >= 0
+    assert float(ev.constraints[0]) >= 1.0
+
+
+@pytest.mark.parametrize("sections, message", [
+    ({"scenario": [{"name": "f1", "object": "cube"}]}, "scenario[0].object: must be one of"),
+    ({"scenario": [{"name": "f1", "object_x": 200.0}]}, "lies outside the domain"),
+    ({"scenario": [{"name": "f1", "delta_x": -1.0}]}, "scenario[0].delta_x: must be >= 0"),
+    ({"scenario": [{"name": "f1", "diameter": 120.0, "object_y": 0.0}]},
+     "admissible region"),
+    ({"scenario": [{"name": "f1", "self_contact": True}]}, "self-contact"),
+    ({"scenario": [{"name": "f1", "soft": True, "object_y": -10.0}]}, "symmetry plane"),
+    ({"scenario": [{"name": "a"}, {"name": "a"}]}, "is used twice"),
+    ({"scenario": [{"name": "f1", "colour": 1}]}, "scenario[0].colour: unknown key"),
+    ({"grasp": {"sliding_y": -17.9}}, "boundary node sliding"),
+    ({"algorithm": {"gradient_steps": 2}}, "only available for the structural tasks"),
+])
+def test_bad_scenes_are_one_clear_line(sections, message):
+    with pytest.raises(ConfigError, match=None) as err:
+        data = {k: dict(v) for k, v in SMALL.items()}
+        for k, v in sections.items():
+            data[k] = v if k == "scenario" else dict(data.get(k, {}), **v)
+        make_task(config_lib.from_dict(data))
+    assert message in str(err.value) and "\n" not in str(err.value), str(err.value)
+
+
+def test_scenario_override_from_the_command_line(tmp_path):
+    path = tmp_path / "c.toml"
+    path.write_text('[task]\nname = "grasp"\n')
+    config = config_lib.load(path, ["scenario.f3.delta_x=12", "scenario.f1.soft=true"])
+    by_name = {s.name: s for s in config.scenario}
+    assert by_name["f3"].delta_x == 12.0 and by_name["f1"].soft
+    with pytest.raises(ConfigError, match="no scenario named 'f9'"):
+        config_lib.load(path, ["scenario.f9.delta_x=1"])
+
+
+CLI_CONFIG = """
+[task]
+name = "grasp"
+nelx = 25
+nely = 13
+[grasp]
+soft_radial = 4
+[genotype]
+n_max = 16
+n_init = 10
+th_max = 3.0
+[algorithm]
+pop_size = 4
+n_offspring = 4
+[budget]
+generations = 2
+[run]
+checkpoint_every = 1
+progress = false
+[[scenario]]
+name = "f1"
+close_steps = 2
+pull_steps = 2
+[[scenario]]
+name = "f3"
+object_x = 37.0
+diameter = 10.0
+soft = true
+delta_x = 16.0
+objective = "energy_pull"
+close_steps = 2
+pull_steps = 2
+"""
+
+
+def test_grasp_run_through_the_cli_writes_plots_and_resumes_bit_identically(tmp_path):
+    """Two generations through ``python -m pdns_jax.run``: results with per-scenario
+    histories of the front, checkpoints, plots with grasp frames; one generation, then a
+    resume, gives the same records bit for bit."""
+    from pdns_jax.checkpoint import Checkpointer
+    from pdns_jax.results import load
+    from pdns_jax.run import main
+
+    path = tmp_path / "grasp.toml"
+    path.write_text(CLI_CONFIG)
+    out = tmp_path / "straight"
+    assert main(["--config", str(path), "--out", str(out)]) == 0
+    res = load(out)
+    front = res["front"]
+    assert len(res["generations"]) == 3 and front is not None
+    n_front = front["objectives"].shape[0]
+    assert front["objectives"].shape == (n_front, 2) and n_front >= 1
+    assert list(front["mesh"]["objective_names"]) == ["f1", "f3"]
+    assert front["extras"]["status"].shape == (n_front, 2)
+    hist = front["extras"]["histories"]["f3"]
+    assert hist["pull_force"].shape == (n_front, 4)
+    assert hist["reactions"].shape == (n_front, 4, 2, 2)
+    ckpt = Checkpointer(out / "checkpoints")
+    assert ckpt.latest() == 2
+    ckpt.close()
+    plots = {p.name for p in (out / "plots").iterdir()}
+    assert {"progress.png", "front.png", "gallery.png"} <= plots
+    assert any(name.startswith("frames_best_") for name in plots), plots
+
+    resumed = tmp_path / "resumed"
+    assert main(["--config", str(path), "--out", str(resumed), "--set",
+                 "budget.generations=1"]) == 0
+    assert main(["--config", str(path), "--out", str(resumed), "--resume", "--set",
+                 "budget.generations=2"]) == 0
+    a, b = load(out), load(resumed)
+    for ga, gb in zip(a["generations"], b["generations"], strict=True):
+        for key in ("nodes", "alive", "objectives", "constraints", "fitness", "status"):
+            np.testing.assert_array_equal(ga[key], gb[key])
+    np.testing.assert_array_equal(a["front"]["extras"]["histories"]["f1"]["pull_force"],
+                                  b["front"]["extras"]["histories"]["f1"]["pull_force"])
