@@ -1,3 +1,4 @@
+import tomllib
 from pathlib import Path
 
 import pytest
@@ -23,11 +24,21 @@ def test_defaults_and_round_trip(tmp_path):
 @pytest.mark.parametrize("path", CONFIGS, ids=lambda p: p.name)
 def test_shipped_configs_are_valid(path):
     config = load(path)
-    assert config.task.name == {"demo": "mbb"}.get(path.stem, path.stem)
+    expected = "grasp" if path.stem.startswith("grasp") else path.stem
+    assert config.task.name == {"demo": "mbb"}.get(path.stem, expected)
+    again = from_dict(tomllib.loads(config.to_toml()))
+    assert again == config
 
 
-def test_there_is_a_config_per_task():
-    assert {p.stem for p in CONFIGS} >= {"mbb", "inverter", "gripper", "demo"}
+def test_there_is_a_config_per_task_and_grasp_run():
+    names = {p.stem for p in CONFIGS}
+    assert names >= {"mbb", "inverter", "gripper", "demo", "grasp_4obj", "grasp_small"}
+    assert {f"grasp_1obj_f{i}" for i in range(1, 5)} <= names
+    assert {f"grasp_2obj_f4_f{i}" for i in range(1, 4)} <= names
+    by_run = {n: [s.name for s in load(p).scenario] for n, p in
+              ((p.stem, p) for p in CONFIGS if p.stem.startswith("grasp"))}
+    assert by_run["grasp_4obj"] == ["f1", "f2", "f3", "f4"]
+    assert by_run["grasp_2obj_f4_f2"] == ["f4", "f2"] and by_run["grasp_1obj_f3"] == ["f3"]
 
 
 @pytest.mark.parametrize(

@@ -189,7 +189,7 @@ def scenario_outputs(scenario: Scenario, hist):
     else:
         value = -pull_work
     converged = hist.status == 0
-    value = jnp.where(converged, value, jnp.maximum(jnp.nan_to_num(value), 0.0))
+    value = jnp.where(converged, value, jnp.maximum(jnp.nan_to_num(value), 0.0)) + 0.0  # no -0
     history = {"pull_force": pull_force, "contact_force": force, "contact_area": area,
                "object_energy": energy, "reactions": hist.reactions, "min_distance": dist,
                "iterations": hist.iterations}
