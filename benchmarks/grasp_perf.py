@@ -4,9 +4,9 @@ share of rasterisation and linear solves, batching, and what each effect costs.
 The reference finger (``pdns_jax.tasks.grasp.reference_finger``) in each scenario of a grasp
 config (default ``configs/grasp_4obj.toml``: 0.5 mm mesh, the paper's load paths). For each
 scenario: compile time, warm time of one simulation, Newton iterations, time per iteration,
-and the time of one linear solve of the body's tangent (the banded Cholesky every iteration
-does once); then ``--batch`` copies through ``GraspTask.simulate`` (``lax.map`` on one CPU);
-with ``--effects``, scenario f1 with each effect switched off or on.
+and the time of the body's elastic tangent plus one banded Cholesky solve with it (what every
+iteration does once, contact aside); then ``--batch`` copies through ``GraspTask.simulate``
+(``lax.map`` on one CPU); with ``--effects``, scenario f1 with each effect switched off or on.
 
 Usage::
 
@@ -48,7 +48,8 @@ def _timed(fn, *args, repeats=2):
 
 
 def linear_solve_time(scenario, rho):
-    """Median time (s) of one banded Cholesky solve of the body's tangent at rest."""
+    """Median time (s) of the body's elastic element Hessians plus one banded Cholesky solve
+    with them, at rest: the part of every Newton iteration that does not depend on contact."""
     from fem_jax.hyperelastic import ElasticTerm
     from fem_jax.solvers import solve_spd
 
@@ -92,10 +93,10 @@ def main():
           f"{mesh.nelx}x{mesh.nely} ({mesh.n_elements} elements), reference finger V = "
           f"{float(rho.mean()):.3f}; rasterisation {t_raster * 1e3:.1f} ms per design")
     t_lin = linear_solve_time(task.scenarios[0], rho)
-    print(f"one body linear solve (banded Cholesky): {t_lin * 1e3:.1f} ms")
+    print(f"body tangent + banded Cholesky solve: {t_lin * 1e3:.1f} ms")
     chosen = [s for s in task.scenarios if not args.scenarios or s.name in args.scenarios]
     print("\n| scenario | steps | compile (s) | run (s) | Newton iterations | ms / iteration "
-          "| linear-solve share | status |")
+          "| body tangent + solve share | status |")
     print("|---|---:|---:|---:|---:|---:|---:|---:|")
     total = 0.0
     for sc in chosen:

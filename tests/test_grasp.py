@@ -78,16 +78,20 @@ def test_reference_finger_grasps_every_object(task, evaluated):
 
 
 def test_idle_finger_scores_zero_and_is_dominated(evaluated):
-    """No contact: the pads' reactions cancel (pull force zero to the Newton tolerance, 1e-6
-    of the pad forces), no contact area, objectives zero."""
+    """No force on the object: the pads' reactions cancel (to the Newton tolerance, 1e-6 of
+    the pad forces); pull force and contact area are exactly zero, and so are the objectives
+    but for the untouched soft objects' round-off energy (below 1e-14 N mm)."""
     _, ev = evaluated
     assert np.all(ev.extras["status"][1] == 0)
     for h in ev.extras["histories"].values():
         pad_force = np.abs(h["reactions"][1]).max()
         assert pad_force > 1e-3  # the link is stretched by the closure
-        np.testing.assert_allclose(h["pull_force"][1], 0.0, atol=1e-4 * pad_force)
+        assert abs(h["reactions"][1][..., 0].sum(-1)).max() < 1e-4 * pad_force
+        np.testing.assert_array_equal(h["contact_force"][1], 0.0)
+        np.testing.assert_array_equal(h["pull_force"][1], 0.0)
         np.testing.assert_array_equal(h["contact_area"][1], 0.0)
-    np.testing.assert_allclose(ev.objectives[1], 0.0, atol=1e-3)
+    np.testing.assert_allclose(ev.objectives[1], 0.0, rtol=0, atol=1e-10)
+    assert not np.signbit(ev.objectives[1]).any()
     assert ev.constraints[1] <= 0
     ref, idle = ev.objectives[0], ev.objectives[1]
     assert np.all(ref <= idle) and np.any(ref < idle)

@@ -11,9 +11,10 @@ rigid wall (the mirror finger moves the same way along x). The object is a rigid
 half-disc on its own mesh (symmetric about the plane).
 
 Objectives (minimised, more negative is better), with ``F_pull = -sum of the pads' reactions
-along x`` (N; positive when the object holds the finger back) and ``A`` the contact area on the
-object (mm^2), integrated over the pull displacement ``s`` in [0, delta_x] (trapezoid rule over
-the pull steps, from the state at the end of closure)::
+along x`` (N; positive when the object holds the finger back; exactly 0 in a step where no force
+acts on the object, where the reactions cancel up to the Newton tolerance) and ``A`` the contact
+area on the object (mm^2), integrated over the pull displacement ``s`` in [0, delta_x]
+(trapezoid rule over the pull steps, from the state at the end of closure)::
 
     area:         -int A ds                              (mm^3)
     energy_pull:  w * max_t E_object(t) - int F_pull ds   (N mm; w = energy_weight)
@@ -179,6 +180,9 @@ def scenario_outputs(scenario: Scenario, hist):
     else:
         force, area, energy, dist = (c.force_normal + c.force_tangential, c.area,
                                      c.object_energy, c.min_distance)
+    # Without any force on the object (no pair within dhat, no lagged friction) the pads'
+    # reactions cancel up to the Newton tolerance: the pull force is exactly zero there.
+    pull_force = jnp.where(jnp.any(force != 0, axis=-1), pull_force, 0.0)
     s = jnp.asarray(scenario.pull_displacement(), dtype)
     first = spec.close_steps - 1
     pull_work = _trapezoid(pull_force[first:], s)
@@ -189,7 +193,8 @@ def scenario_outputs(scenario: Scenario, hist):
     else:
         value = -pull_work
     converged = hist.status == 0
-    value = jnp.where(converged, value, jnp.maximum(jnp.nan_to_num(value), 0.0)) + 0.0  # no -0
+    value = jnp.where(converged, value, jnp.maximum(jnp.nan_to_num(value), 0.0))
+    value = jnp.where(value == 0, 0.0, value)  # +0, not -0, for a finger that holds nothing
     history = {"pull_force": pull_force, "contact_force": force, "contact_area": area,
                "object_energy": energy, "reactions": hist.reactions, "min_distance": dist,
                "iterations": hist.iterations}
@@ -239,6 +244,8 @@ class GraspTask:
 
         if self.fem_batch is None:
             return jax.vmap(one)(rho)
+        if self.fem_batch == 1:  # a plain scan: 1.4 vs 2.2 s per design with batch_size=1
+            return jax.lax.map(one, rho)
         return jax.lax.map(one, rho, batch_size=self.fem_batch)
 
     def evaluate(self, population: Population) -> Evaluation:
