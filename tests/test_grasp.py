@@ -79,8 +79,7 @@ def test_reference_finger_grasps_every_object(task, evaluated):
 
 def test_idle_finger_scores_zero_and_is_dominated(evaluated):
     """No force on the object: the pads' reactions cancel (to the Newton tolerance, 1e-6 of
-    the pad forces); pull force and contact area are exactly zero, and so are the objectives
-    but for the untouched soft objects' round-off energy (below 1e-14 N mm)."""
+    the pad forces); pull force, contact area, object energy and objectives are exactly 0."""
     _, ev = evaluated
     assert np.all(ev.extras["status"][1] == 0)
     for h in ev.extras["histories"].values():
@@ -90,7 +89,8 @@ def test_idle_finger_scores_zero_and_is_dominated(evaluated):
         np.testing.assert_array_equal(h["contact_force"][1], 0.0)
         np.testing.assert_array_equal(h["pull_force"][1], 0.0)
         np.testing.assert_array_equal(h["contact_area"][1], 0.0)
-    np.testing.assert_allclose(ev.objectives[1], 0.0, rtol=0, atol=1e-10)
+        np.testing.assert_array_equal(h["object_energy"][1], 0.0)
+    np.testing.assert_array_equal(ev.objectives[1], 0.0)
     assert not np.signbit(ev.objectives[1]).any()
     assert ev.constraints[1] <= 0
     ref, idle = ev.objectives[0], ev.objectives[1]

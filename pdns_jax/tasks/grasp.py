@@ -181,8 +181,11 @@ def scenario_outputs(scenario: Scenario, hist):
         force, area, energy, dist = (c.force_normal + c.force_tangential, c.area,
                                      c.object_energy, c.min_distance)
     # Without any force on the object (no pair within dhat, no lagged friction) the pads'
-    # reactions cancel up to the Newton tolerance: the pull force is exactly zero there.
-    pull_force = jnp.where(jnp.any(force != 0, axis=-1), pull_force, 0.0)
+    # reactions cancel up to the Newton tolerance and the soft object's energy is round-off
+    # (~1e-15 N mm): both are exactly zero there, so untouched designs tie exactly.
+    loaded = jnp.any(force != 0, axis=-1)
+    pull_force = jnp.where(loaded, pull_force, 0.0)
+    energy = jnp.where(loaded, energy, 0.0)
     s = jnp.asarray(scenario.pull_displacement(), dtype)
     first = spec.close_steps - 1
     pull_work = _trapezoid(pull_force[first:], s)
