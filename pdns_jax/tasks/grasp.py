@@ -309,8 +309,9 @@ def chain_design(space: DesignSpace, members, spacing: float) -> Population:
     nodes up to ``1.2 spacing`` apart (``dist < L (d_max - w_i w_j)``).
     """
     xmin, xmax, ymin, ymax = space.bounds
-    xy = np.concatenate([_polyline(m, spacing)[1:] for m, _ in members])
-    th = np.concatenate([np.full(len(_polyline(m, spacing)) - 1, w) for m, w in members])
+    chains = [(_polyline(m, spacing)[1:], w) for m, w in members]
+    xy = np.concatenate([c for c, _ in chains])
+    th = np.concatenate([np.full(len(c), w) for c, w in chains])
     n_free = space.n_max - space.n_fixed
     if xy.shape[0] > n_free:
         raise ValueError(f"the design needs {xy.shape[0]} free nodes, the design space has "
