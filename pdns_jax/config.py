@@ -284,6 +284,49 @@ def _check_cross(config: Config) -> None:
             )
 
 
+# Settings a resume may change (the budget and the cadence of logs, checkpoints and progress);
+# every other setting defines the search and its state, and must stay as the run began.
+RESUMABLE = ("budget.generations", "run.log_every", "run.checkpoint_every", "run.progress")
+
+
+def _flat(config: Config) -> dict[str, Any]:
+    """``{"section.key": value}`` (``"scenario[i].key"`` for the scenario tables)."""
+    flat = {}
+    for section, values in config.to_dict().items():
+        if isinstance(values, list):
+            for i, table in enumerate(values):
+                flat.update({f"{section}[{i}].{k}": v for k, v in table.items()})
+        else:
+            flat.update({f"{section}.{k}": v for k, v in values.items()})
+    return flat
+
+
+def resume_changes(stored: Config, requested: Config) -> list[tuple[str, Any, Any]]:
+    """The settings that ``requested`` changes from the run's ``stored`` configuration, as
+    ``(key, stored value, requested value)``; only :data:`RESUMABLE` keys may change
+    (``run.out`` is where the run is, not a setting, and is ignored).
+
+    Raises:
+      ConfigError: one line naming the first forbidden change with both values.
+    """
+    old, new = _flat(stored), _flat(requested)
+    if requested.task.name != "grasp":  # the grasp sections are not part of such a run
+        old = {k: v for k, v in old.items() if not k.startswith(_GRASP_ONLY)}
+        new = {k: v for k, v in new.items() if not k.startswith(_GRASP_ONLY)}
+    missing = "(absent)"
+    keys = [k for k in dict.fromkeys([*old, *new]) if k != "run.out"]
+    changed = [(k, old.get(k, missing), new.get(k, missing)) for k in keys
+               if old.get(k, missing) != new.get(k, missing)]
+    forbidden = [c for c in changed if c[0] not in RESUMABLE]
+    if forbidden:
+        key, was, now = forbidden[0]
+        more = f" (and {len(forbidden) - 1} more)" if len(forbidden) > 1 else ""
+        raise ConfigError(
+            f"--resume: {key} is {_toml_value(was)} in the run and {_toml_value(now)} now; "
+            f"only {', '.join(RESUMABLE)} may change on resume{more}")
+    return changed
+
+
 def parse_override(text: str) -> tuple[list[str], Any]:
     """``"section.key=value"`` → (``["section", "key"]``, value parsed as TOML, else a string);
     ``"scenario.NAME.key=value"`` → (``["scenario", "NAME", "key"]``, value)."""

@@ -6,6 +6,7 @@ outside ``jit``; the others are jittable JAX functions.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 
 import jax
@@ -48,6 +49,40 @@ def hypervolume(objectives, reference, constraints=None) -> float:
         from pymoo.indicators.hv import HV
 
         return float(HV(ref_point=ref)(f))
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class HypervolumeReference:
+    """A task's fixed hypervolume reference, so that curves compare across runs and resumes.
+
+    Objectives are first normalised per column, ``f / unit`` or ``log10(f / unit)`` where
+    ``log`` (for objectives spanning decades, like compliance), and the hypervolume is taken
+    in those units against ``point``. All three are ``[m]`` and stored in the results
+    (``hv_reference``, ``hv_unit``, ``hv_log``).
+    """
+
+    point: np.ndarray
+    unit: np.ndarray
+    log: np.ndarray
+
+    def normalise(self, objectives) -> np.ndarray:
+        f = np.asarray(objectives, dtype=np.float64) / self.unit
+        logged = np.log10(np.maximum(f, np.finfo(np.float64).tiny))
+        return np.where(self.log, logged, f)
+
+    def __call__(self, objectives, constraints=None) -> float:
+        """Hypervolume of the feasible rows of ``objectives [N, m]``."""
+        return hypervolume(self.normalise(objectives), self.point, constraints)
+
+    def attrs(self) -> dict:
+        return {"hv_reference": self.point, "hv_unit": self.unit, "hv_log": self.log}
+
+    @classmethod
+    def from_attrs(cls, attrs: dict) -> HypervolumeReference:
+        point = np.asarray(attrs["hv_reference"], np.float64)
+        unit = np.asarray(attrs.get("hv_unit", np.ones_like(point)), np.float64)
+        log = np.asarray(attrs.get("hv_log", np.zeros(point.shape, bool)), bool)
+        return cls(point, unit, log)
 
 
 @jax.jit

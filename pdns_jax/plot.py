@@ -139,7 +139,7 @@ def plot_run(run_dir, *, gallery_size: int = 6, seed: int = 0, frames: bool = Tr
     from pathlib import Path
 
     from pdns_jax import config as config_lib
-    from pdns_jax.metrics import hypervolume
+    from pdns_jax.metrics import HypervolumeReference
     from pdns_jax.results import load
     from pdns_jax.tasks import make_task
 
@@ -150,17 +150,18 @@ def plot_run(run_dir, *, gallery_size: int = 6, seed: int = 0, frames: bool = Tr
         raise ValueError(f"{run_dir}: no generation logged yet")
     config = config_lib.from_dict(tomllib.loads(str(res["attrs"]["config"])))
     task = make_task(config)
-    ref = np.asarray(res["attrs"]["hv_reference"])
+    reference = HypervolumeReference.from_attrs(res["attrs"])
     out = run_dir / "plots"
     out.mkdir(exist_ok=True)
     paths = []
 
     g = np.array([r["generation"] for r in gens])
-    hv = [hypervolume(r["objectives"], ref, r["constraints"]) for r in gens]
+    hv = [reference(r["objectives"], r["constraints"]) for r in gens]
     n_front = [int(_front_of(r).sum()) for r in gens]
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(9, 3.2))
     a1.plot(g, hv, marker=".")
-    a1.set(xlabel="generation", ylabel="hypervolume", title="hypervolume (feasible)")
+    a1.set(xlabel="generation", ylabel="hypervolume (normalised objectives)",
+           title="hypervolume (feasible, fixed reference)")
     a2.plot(g, n_front, marker=".", color="C1")
     a2.set(xlabel="generation", ylabel="designs", title="feasible non-dominated front")
     fig.tight_layout()

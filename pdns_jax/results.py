@@ -2,22 +2,34 @@
 
 Schema (``docs/results.md``)::
 
-    /                       attrs: config (TOML), version, task, n_objectives
-    /generations/gNNNNNN    one group per logged generation (attrs: generation, n_evals)
-        nodes [N, n_max, 4], alive [N, n_max], objectives [N, m], descriptors [N, d],
-        constraints [N], status [N], overflow [N], fitness [N]
-    /front                  the final feasible non-dominated designs (same datasets) plus
-        densities [F, nely, nelx]; attrs: nelx, nely, element_width, element_height, x0, y0,
-        row_order ("row 0 is the bottom row (smallest y)"), objective_names
+    /                       attrs: config (TOML), version, task, n_objectives, hv_reference,
+                            config_changes (JSON list of settings changed on resume)
+    /generations            one row per logged generation, appended:
+        generation [G], n_evals [G]                   (written last: the commit of a row)
+        nodes [G, N, n_max, 4], alive [G, N, n_max], objectives [G, N, m],
+        descriptors [G, N, d], constraints [G, N], status [G, N], overflow [G, N],
+        fitness [G, N]
+    /front                  the final feasible non-dominated designs (the same fields without
+        the G axis) plus densities [F, nely, nelx]; attrs: nelx, nely, element_width,
+        element_height, x0, y0, row_order ("row 0 is the bottom row (smallest y)"),
+        objective_names
     /front/extras/...       the task's per-design extras as nested groups (grasp:
         status [F, S] per scenario, histories/<scenario>/<field> [F, n_steps, ...])
 
-Every write goes to a temporary copy that is flushed, synced and renamed over the file, so a run
-killed at any moment leaves the last complete file behind.
+Write path: the file is created complete (header and empty datasets) in a temporary file that
+is renamed into place, then opened in HDF5's single-writer/multiple-reader (SWMR) mode, in
+which the library orders its writes so that the file is readable at every moment. A logged
+generation extends each dataset by one row, flushes, then commits the row by extending
+``generation`` and ``n_evals`` and flushing again (and ``fsync``): its cost does not depend on
+how many generations came before. A run killed at any moment leaves a file that holds every
+committed generation; it is read with ``swmr=True`` (what :func:`load` does), since a killed
+writer leaves its SWMR mark in the file. The rare whole-file rewrites (a resume, the final front)
+go through a temporary copy that is synced and renamed over the file.
 """
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 from pathlib import Path
@@ -28,13 +40,16 @@ import numpy as np
 _COMPRESS = {"compression": "gzip", "compression_opts": 4}
 _FIELDS = ("nodes", "alive", "objectives", "descriptors", "constraints", "status", "overflow",
            "fitness")
+_COMMIT = ("generation", "n_evals")
 
 
-def _atomic(path: Path, write) -> None:
+def _replace_atomically(path: Path, write, *, start_from: Path | None = None) -> None:
+    """Build the new file in ``path.tmp`` (from a copy of ``start_from`` if given), sync it and
+    rename it over ``path``."""
     tmp = path.with_name(path.name + ".tmp")
-    if path.exists():
-        shutil.copyfile(path, tmp)
-    with h5py.File(tmp, "a") as f:
+    if start_from is not None:
+        shutil.copyfile(start_from, tmp)
+    with h5py.File(tmp, "a" if start_from is not None else "w", libver="latest") as f:
         write(f)
         f.flush()
     with open(tmp, "rb+") as fh:
@@ -61,49 +76,76 @@ def _read_tree(group) -> dict:
     return {k: _read_tree(v) if isinstance(v, h5py.Group) else v[()] for k, v in group.items()}
 
 
+def _create_log(f, attrs: dict, template: dict, rows: dict | None = None) -> None:
+    """Header ``attrs`` and the appendable ``/generations`` datasets, shaped like one
+    ``template`` record (``rows``: the rows to start with, stacked, as :func:`load` reads)."""
+    f.attrs.update({k: v for k, v in attrs.items()})
+    group = f.create_group("generations")
+    n_rows = 0 if rows is None else len(rows["generation"])
+    for name in _COMMIT:
+        data = np.zeros(0, np.int64) if rows is None else np.asarray(rows[name], np.int64)
+        group.create_dataset(name, data=data, maxshape=(None,), chunks=(256,))
+    for name in _FIELDS:
+        value = np.asarray(template[name])
+        data = (np.zeros((0, *value.shape), value.dtype) if rows is None
+                else np.asarray(rows[name], value.dtype).reshape(n_rows, *value.shape))
+        kwargs = _COMPRESS if value.size > 64 else {}
+        group.create_dataset(name, data=data, maxshape=(None, *value.shape),
+                             chunks=(1, *value.shape), **kwargs)
+
+
+def _committed_rows(group) -> int:
+    """Rows present in every dataset of ``/generations`` (a killed writer may have extended
+    some datasets and not others; the commit datasets are extended last)."""
+    return min(group[name].shape[0] for name in (*_COMMIT, *_FIELDS) if name in group)
+
+
 class ResultsWriter:
-    """Appends records to ``path`` atomically."""
+    """The open results file of a run: appends logged generations, writes the final front.
 
-    def __init__(self, path, *, config_toml: str, version: str, task: str, n_objectives: int):
+    ``ResultsWriter(path, attrs=..., template=record)`` starts a new file; with
+    ``keep_through=g`` it reopens an existing one (a resume), keeping the generations logged up
+    to ``g`` and the file's attributes updated with ``attrs``. Close it with :meth:`close`.
+    """
+
+    def __init__(self, path, *, attrs: dict, template: dict, keep_through: int | None = None):
         self.path = Path(path)
-        if not self.path.exists():
-            def header(f):
-                f.attrs.update(config=config_toml, version=version, task=task,
-                               n_objectives=n_objectives)
-                f.create_group("generations")
-            _atomic(self.path, header)
+        if keep_through is None:
+            _replace_atomically(self.path, lambda f: _create_log(f, attrs, template))
+        else:
+            old = load(self.path)
+            kept = [g for g in old["generations"] if g["generation"] <= keep_through]
+            rows = {k: np.array([g[k] for g in kept]) for k in (*_COMMIT, *_FIELDS)}
+            merged = {**old["attrs"], **attrs}
+            _replace_atomically(self.path, lambda f: _create_log(f, merged, template, rows))
+        self._open()
 
-    def set_attrs(self, **attrs) -> None:
-        """Set root attributes (for instance the hypervolume reference point)."""
-        def write(f):
-            f.attrs.update({k: np.asarray(v) for k, v in attrs.items()})
-        _atomic(self.path, write)
+    def _open(self) -> None:
+        self._file = h5py.File(self.path, "a", libver="latest")
+        self._file.swmr_mode = True
+        self._fd = os.open(self.path, os.O_RDONLY)
 
     def append_generation(self, generation: int, n_evals: int, record: dict) -> None:
-        """Store one logged generation (``record`` holds the arrays of ``_FIELDS``)."""
-        def write(f):
-            name = f"generations/g{int(generation):06d}"
-            if name in f:
-                del f[name]
-            group = f.create_group(name)
-            group.attrs.update(generation=int(generation), n_evals=int(n_evals))
-            _write_fields(group, {k: record[k] for k in _FIELDS})
-        _atomic(self.path, write)
-
-    def drop_after(self, generation: int) -> None:
-        """Remove generations logged after ``generation`` (on resume from a checkpoint)."""
-        def write(f):
-            for name in list(f["generations"]):
-                if f["generations"][name].attrs["generation"] > generation:
-                    del f["generations"][name]
-            if "front" in f:
-                del f["front"]
-        _atomic(self.path, write)
+        """Append one logged generation (``record`` holds the arrays of ``_FIELDS``)."""
+        group = self._file["generations"]
+        row = group["generation"].shape[0]
+        for name in _FIELDS:
+            data = group[name]
+            data.resize(row + 1, axis=0)
+            data[row] = np.asarray(record[name])
+        self._file.flush()
+        for name, value in zip(_COMMIT, (generation, n_evals), strict=True):
+            group[name].resize(row + 1, axis=0)
+            group[name][row] = int(value)
+        self._file.flush()
+        os.fsync(self._fd)
 
     def write_front(self, record: dict, densities: np.ndarray, mesh, *, extras=None,
                     objective_names=()) -> None:
         """Store the final front: its designs, their density fields with the mesh layout, and
-        the task's ``extras`` (a nested dict of arrays with leading axis F)."""
+        the task's ``extras`` (a nested dict of arrays with leading axis F). Closes the log."""
+        self.close()
+
         def write(f):
             if "front" in f:
                 del f["front"]
@@ -117,11 +159,24 @@ class ResultsWriter:
             )
             if extras:
                 _write_tree(group.create_group("extras"), extras)
-        _atomic(self.path, write)
+
+        _replace_atomically(self.path, write, start_from=self.path)
+
+    def close(self) -> None:
+        if getattr(self, "_file", None) is not None:
+            self._file.close()
+            os.close(self._fd)
+            self._file = None
+
+
+def config_changes(attrs: dict) -> list[dict]:
+    """The settings changed on resume, ``[{"generation", "key", "old", "new"}, ...]``."""
+    return json.loads(attrs.get("config_changes", "[]"))
 
 
 def load(path) -> dict:
-    """Read a results file (or a run folder holding ``results.h5``) into NumPy arrays.
+    """Read a results file (or a run folder holding ``results.h5``) into NumPy arrays; also a
+    file that a running or killed run is writing (opened in SWMR read mode).
 
     Returns ``{"attrs": {...}, "generations": [ {"generation", "n_evals", fields...}, ...],
     "front": {fields..., "densities", "mesh": {...}[, "extras": {...}]} or None}``,
@@ -133,17 +188,23 @@ def load(path) -> dict:
     if not path.exists():
         raise FileNotFoundError(f"no results file at {path}")
     try:
-        with h5py.File(path, "r") as f:
+        with h5py.File(path, "r", swmr=True) as f:
             out = {"attrs": dict(f.attrs), "generations": [], "front": None}
-            for name in sorted(f["generations"]):
-                g = f["generations"][name]
-                rec = {k: g[k][()] for k in g}
-                rec.update(generation=int(g.attrs["generation"]), n_evals=int(g.attrs["n_evals"]))
+            group = f["generations"]
+            if "generation" not in group:
+                raise OSError("not a pdns_jax results file of this version (no "
+                              "/generations/generation)")
+            n = _committed_rows(group)
+            columns = {k: group[k][:n] for k in (*_COMMIT, *_FIELDS)}
+            for i in range(n):
+                rec = {k: columns[k][i] for k in _FIELDS}
+                rec.update(generation=int(columns["generation"][i]),
+                           n_evals=int(columns["n_evals"][i]))
                 out["generations"].append(rec)
             if "front" in f:
                 front = _read_tree(f["front"])
                 front["mesh"] = dict(f["front"].attrs)
                 out["front"] = front
-    except OSError as err:
+    except (OSError, KeyError) as err:
         raise OSError(f"cannot read results file {path}: {err}") from err
     return out

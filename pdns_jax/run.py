@@ -16,6 +16,7 @@ truncation). Errors in the input give one line on stderr and a non-zero exit.
 from __future__ import annotations
 
 import argparse
+import json
 import signal
 import sys
 import threading
@@ -32,11 +33,11 @@ from pdns_jax import config as config_lib
 from pdns_jax.checkpoint import Checkpointer, CheckpointError
 from pdns_jax.engine import PDNS, EngineState, front_mask
 from pdns_jax.genotype import Population, random_population
-from pdns_jax.metrics import hypervolume
+from pdns_jax.metrics import HypervolumeReference
 from pdns_jax.operators import GraphVariation, graph_variation
 from pdns_jax.parallel import shard_batch
 from pdns_jax.refine import gradient_refiner
-from pdns_jax.results import ResultsWriter, load
+from pdns_jax.results import ResultsWriter, config_changes, load
 from pdns_jax.tasks import make_task
 
 
@@ -133,57 +134,78 @@ def record(state: EngineState) -> dict:
     }
 
 
-def reference_point(objectives, constraints) -> np.ndarray:
-    """Hypervolume reference from the initial population, robust to a few very bad designs:
-    per objective, the median of the feasible values plus their distance to the best
-    (``2 median - min``), plus 1e-9 of the scale so that the median design counts."""
-    f = np.asarray(objectives)
-    ok = np.isfinite(f).all(1) & (np.asarray(constraints) <= 0)
-    f = f[ok] if ok.any() else f[np.isfinite(f).all(1)]
-    if f.size == 0:
-        return np.ones(np.asarray(objectives).shape[1])
-    median, best = np.median(f, axis=0), f.min(0)
-    return 2 * median - best + 1e-9 * np.maximum(np.abs(median), 1.0)
+def _clock(seconds: float) -> str:
+    seconds = int(round(seconds))
+    return f"{seconds // 3600}:{seconds // 60 % 60:02d}:{seconds % 60:02d}"
 
 
 class Progress:
-    """A one-line progress bar on stderr: generation, evaluations/s, front size, hypervolume
-    (computed on the host only while the bar is shown)."""
+    """Progress on stderr: generation, evaluations/s, front size, hypervolume (computed on the
+    host only when shown), elapsed time and ETA. On a terminal a bar redrawn each generation;
+    otherwise (a log file, CI) one plain line every ``total // 20`` generations or every minute.
+    Throughput counts from the state the run starts (or resumes) from."""
 
-    def __init__(self, total: int, enabled: bool, reference: np.ndarray):
+    def __init__(self, total: int, enabled: bool, reference: HypervolumeReference,
+                 state: EngineState, stream=None):
         self.total, self.enabled, self.reference = total, enabled, reference
-        self.start = time.perf_counter()
-        self.evals0 = None
+        self.stream = stream or sys.stderr
+        self.tty = self.stream.isatty()
+        self.every = 1 if self.tty else max(1, total // 20)
+        self.gen0, self.evals0 = int(state.generation), int(state.n_evals)
+        self.start = self.last_line = time.perf_counter()
 
     def update(self, state: EngineState) -> None:
         if not self.enabled:
             return
-        generation, n_evals = int(state.generation), int(state.n_evals)
-        if self.evals0 is None:
-            self.evals0, self.start = n_evals, time.perf_counter()
-        rate = (n_evals - self.evals0) / max(time.perf_counter() - self.start, 1e-9)
+        generation, now = int(state.generation), time.perf_counter()
+        due = generation % self.every == 0 or generation == self.total
+        if not (self.tty or due or now - self.last_line >= 60):
+            return
+        self.last_line = now
+        elapsed = max(now - self.start, 1e-9)
+        rate = (int(state.n_evals) - self.evals0) / elapsed
+        eta = (self.total - generation) * elapsed / max(generation - self.gen0, 1)
         n_front = int(np.asarray(front_mask(state)).sum())
-        hv = hypervolume(state.objectives, self.reference, state.constraints)
-        width = 24
-        done = int(width * generation / max(self.total, 1))
-        bar = "#" * done + "-" * (width - done)
-        sys.stderr.write(f"\r[{bar}] gen {generation}/{self.total}  {rate:7.1f} evals/s  "
-                         f"front {n_front:4d}  HV {hv:.4g}   ")
-        sys.stderr.flush()
+        hv = self.reference(state.objectives, state.constraints)
+        text = (f"gen {generation}/{self.total}  {rate:7.1f} evals/s  front {n_front:4d}  "
+                f"HV {hv:.4g}  elapsed {_clock(elapsed)}  ETA {_clock(eta)}")
+        if self.tty:
+            width = 24
+            done = int(width * generation / max(self.total, 1))
+            self.stream.write(f"\r[{'#' * done}{'-' * (width - done)}] {text}   ")
+        else:
+            self.stream.write(text + "\n")
+        self.stream.flush()
 
     def close(self):
-        if self.enabled:
-            sys.stderr.write("\n")
+        if self.enabled and self.tty:
+            self.stream.write("\n")
+
+
+# Exit codes of ``python -m pdns_jax.run`` (README): one per class of failure.
+EXIT_OK, EXIT_IO, EXIT_CONFIG, EXIT_RUN_FOLDER, EXIT_CHECKPOINT, EXIT_INTERRUPTED = (
+    0, 1, 2, 3, 4, 130)
+
+
+class RunFolderError(Exception):
+    """The run folder cannot hold this run: another run is there, it is a file, or there is
+    nothing to resume."""
 
 
 def _prepare_folder(out: Path, resume: bool) -> None:
+    if out.exists() and not out.is_dir():
+        raise RunFolderError(f"--out {out} is a file, not a folder")
+    parent = next((p for p in out.parents if p.exists()), None)
+    if parent is not None and not parent.is_dir():
+        raise RunFolderError(f"cannot create the run folder {out}: {parent} is a file")
     markers = [out / "config.toml", out / "results.h5", out / "checkpoints"]
     if resume:
-        if not (out / "checkpoints").is_dir():
-            raise CheckpointError(f"--resume: no checkpoints in {out}")
+        for marker in markers:
+            if not marker.exists():
+                raise RunFolderError(f"--resume: {out} has no {marker.name}: nothing to resume")
         return
     if any(m.exists() for m in markers):
-        raise FileExistsError(f"{out} holds another run; pass --resume or choose another --out")
+        raise RunFolderError(f"{out} holds another run; pass --resume or choose another --out")
     out.mkdir(parents=True, exist_ok=True)
 
 
@@ -213,48 +235,76 @@ class _Interrupt:
 def run(config, out: Path, *, resume: bool = False, stop_after: int | None = None) -> Path:
     """Run (or resume) the job described by ``config`` into ``out``; returns ``out``.
 
-    ``stop_after`` ends the run after that many generations in total (for tests), as an
-    interruption would. On Ctrl-C the state of the last finished generation is checkpointed and
-    logged, and ``KeyboardInterrupt`` is raised.
+    On resume ``config`` may differ from the run folder's ``config.toml`` only in
+    :data:`pdns_jax.config.RESUMABLE` settings (else :class:`~pdns_jax.config.ConfigError`);
+    such changes are applied, printed, stored in ``config.toml`` and recorded in the results
+    with the generation they took effect. ``stop_after`` ends the run after that many
+    generations in total (for tests), as an interruption would. On Ctrl-C the state of the last
+    finished generation is checkpointed and logged, and ``KeyboardInterrupt`` is raised.
     """
     with _Interrupt() as interrupt:
         _prepare_folder(out, resume)
+        changes = []
+        if resume:
+            changes = config_lib.resume_changes(config_lib.load(out / "config.toml"), config)
         task = make_task(config)
         if not resume:
             (out / "config.toml").write_text(config.to_toml(), encoding="utf-8")
         checkpoints = Checkpointer(out / "checkpoints")
+        engine, writer = build_engine(config, task), None
         try:
-            return _run(config, task, out, resume, stop_after, interrupt, checkpoints)
+            state, writer = _start(config, task, engine, out, resume, changes, checkpoints)
+            return _loop(config, task, engine, state, out, stop_after, interrupt, checkpoints,
+                         writer)
         finally:  # also on errors: an open manager leaves orbax's event loop behind
             checkpoints.close()
+            if writer is not None:
+                writer.close()
 
 
-def _run(config, task, out, resume, stop_after, interrupt, checkpoints) -> Path:
-    engine = build_engine(config, task)
+def _start(config, task, engine, out, resume, changes, checkpoints):
+    """The state to run from (the evaluated initial population or the latest checkpoint) and
+    the open results file."""
     evaluate = evaluator(task)
-    writer = ResultsWriter(out / "results.h5", config_toml=config.to_toml(),
-                           version=pdns_jax.__version__, task=task.name,
-                           n_objectives=task.n_objectives)
-    if resume:
-        state = checkpoints.restore(initial_state(config, task, engine, evaluate,
-                                                  shape_only=True))
-        writer.drop_after(int(state.generation))
-        ref = np.asarray(load(out)["attrs"]["hv_reference"])
-    else:
+    if not resume:
         state = initial_state(config, task, engine, evaluate)
-        ref = reference_point(state.objectives, state.constraints)
-        writer.set_attrs(hv_reference=ref)
-    step = generation_fn(engine, evaluate)
+        attrs = {"config": config.to_toml(), "version": pdns_jax.__version__, "task": task.name,
+                 "n_objectives": task.n_objectives, **task.hv_reference.attrs(),
+                 "config_changes": "[]"}
+        writer = ResultsWriter(out / "results.h5", attrs=attrs, template=record(state))
+        checkpoints.save(state, 0)
+        writer.append_generation(0, int(state.n_evals), record(state))
+        return state, writer
+    state = checkpoints.restore(initial_state(config, task, engine, evaluate, shape_only=True))
+    generation = int(state.generation)
+    recorded = config_changes(load(out)["attrs"])
+    recorded += [{"generation": generation, "key": k, "old": was, "new": now}
+                 for k, was, now in changes]
+    writer = ResultsWriter(out / "results.h5", template=record(state), keep_through=generation,
+                           attrs={"config": config.to_toml(),
+                                  "config_changes": json.dumps(recorded)})
+    if changes:
+        (out / "config.toml").write_text(config.to_toml(), encoding="utf-8")
+        for key, was, now in changes:
+            print(f"resume: {key} = {now} (was {was}) from generation {generation}",
+                  file=sys.stderr)
+    return state, writer
+
+
+def _loop(config, task, engine, state, out, stop_after, interrupt, checkpoints, writer) -> Path:
+    step = generation_fn(engine, evaluator(task))
     total = config.budget.generations if stop_after is None else min(stop_after,
                                                                      config.budget.generations)
-    progress = Progress(config.budget.generations, config.run.progress, ref)
+    progress = Progress(config.budget.generations, config.run.progress, task.hv_reference,
+                        state)
+
+    logged = int(state.generation)  # the starting state is in the results already
 
     def log(state):
-        writer.append_generation(int(state.generation), int(state.n_evals), record(state))
+        nonlocal logged
+        logged = int(state.generation)
+        writer.append_generation(logged, int(state.n_evals), record(state))
 
-    if not resume:
-        checkpoints.save(state, 0)
-        log(state)
     while int(state.generation) < total and not interrupt.requested:
         state = step(state)
         gen = int(state.generation)
@@ -263,14 +313,14 @@ def _run(config, task, out, resume, stop_after, interrupt, checkpoints) -> Path:
             log(state)
         if gen % config.run.checkpoint_every == 0 or gen == total:
             checkpoints.save(state, gen)
+    progress.close()
     if interrupt.requested:
-        progress.close()
         checkpoints.save(state, int(state.generation))
-        log(state)
+        if logged != int(state.generation):
+            log(state)
         print(f"interrupted: state of generation {int(state.generation)} saved in {out}; "
               "continue with --resume", file=sys.stderr)
         raise KeyboardInterrupt
-    progress.close()
     if int(state.generation) >= config.budget.generations:
         finish(task, state, writer, out)
     return out
@@ -302,21 +352,26 @@ def main(argv=None) -> int:
     try:
         config = config_lib.load(args.config, args.set)
         out = Path(args.out or config.run.out)
-        if args.resume and (out / "config.toml").exists() and not args.set:
-            config = config_lib.load(out / "config.toml")
         print(config.to_toml())
         print(f"run folder: {out}  devices: {jax.device_count()} x {jax.devices()[0].platform}")
         run(config, out, resume=args.resume)
     except KeyboardInterrupt:
-        return 130
-    except (config_lib.ConfigError, CheckpointError, FileExistsError, FileNotFoundError) as err:
+        return EXIT_INTERRUPTED
+    except config_lib.ConfigError as err:
         print(f"error: {err}", file=sys.stderr)
-        return 2
-    except OSError as err:  # disk full, permissions
-        print(f"error: {err.strerror or err}: {err.filename or ''}", file=sys.stderr)
-        return 1
+        return EXIT_CONFIG
+    except RunFolderError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return EXIT_RUN_FOLDER
+    except CheckpointError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return EXIT_CHECKPOINT
+    except OSError as err:  # disk full, permissions, an unreadable results file
+        where = f": {err.filename}" if err.filename else ""
+        print(f"error: {err.strerror or err}{where}", file=sys.stderr)
+        return EXIT_IO
     print(f"done: {out}")
-    return 0
+    return EXIT_OK
 
 
 if __name__ == "__main__":

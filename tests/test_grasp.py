@@ -200,8 +200,9 @@ def test_grasp_run_through_the_cli_writes_plots_and_resumes_bit_identically(tmp_
     histories of the front, checkpoints, plots with grasp frames; one generation, then a
     resume, gives the same records bit for bit."""
     from pdns_jax.checkpoint import Checkpointer
+    from pdns_jax.config import load as config_load
     from pdns_jax.results import load
-    from pdns_jax.run import main
+    from pdns_jax.run import main, run
 
     path = tmp_path / "grasp.toml"
     path.write_text(CLI_CONFIG)
@@ -225,10 +226,8 @@ def test_grasp_run_through_the_cli_writes_plots_and_resumes_bit_identically(tmp_
     assert any(name.startswith("frames_best_") for name in plots), plots
 
     resumed = tmp_path / "resumed"
-    assert main(["--config", str(path), "--out", str(resumed), "--set",
-                 "budget.generations=1"]) == 0
-    assert main(["--config", str(path), "--out", str(resumed), "--resume", "--set",
-                 "budget.generations=2"]) == 0
+    run(config_load(path), resumed, stop_after=1)  # as if interrupted after generation 1
+    assert main(["--config", str(path), "--out", str(resumed), "--resume"]) == 0
     a, b = load(out), load(resumed)
     for ga, gb in zip(a["generations"], b["generations"], strict=True):
         for key in ("nodes", "alive", "objectives", "constraints", "fitness", "status"):

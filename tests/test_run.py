@@ -1,4 +1,5 @@
 import gc
+import io
 import os
 import signal
 import subprocess
@@ -12,7 +13,7 @@ import pytest
 
 from pdns_jax import config as config_lib
 from pdns_jax.checkpoint import Checkpointer, CheckpointError
-from pdns_jax.results import load
+from pdns_jax.results import config_changes, load
 from pdns_jax.run import main, run
 
 ROOT = Path(__file__).parent.parent
@@ -109,17 +110,121 @@ def test_interrupt_saves_and_exits_cleanly(tmp_path):
 
 
 def test_refuses_existing_run_and_bad_resume(straight, tmp_path, capsys):
+    """One line on stderr and one exit code per class of failure (README)."""
     base = ["--config", str(ROOT / "configs/demo.toml")] + [f"--set={s}" for s in TINY]
-    assert main([*base, "--out", str(straight)]) == 2
+    assert main([*base, "--out", str(straight)]) == 3
     assert "holds another run" in capsys.readouterr().err
-    assert main([*base, "--out", str(tmp_path / "none"), "--resume"]) == 2
-    assert "no checkpoints" in capsys.readouterr().err
+    assert main([*base, "--out", str(tmp_path / "none"), "--resume"]) == 3
+    assert "nothing to resume" in capsys.readouterr().err
+    assert main([*base, "--out", str(straight / "config.toml")]) == 3
+    assert "is a file, not a folder" in capsys.readouterr().err
     assert main(["--config", str(tmp_path / "missing.toml")]) == 2
     assert "not found" in capsys.readouterr().err
     assert main([*base, "--set=budget.generations=0", "--out", str(tmp_path / "z")]) == 2
     assert "budget.generations" in capsys.readouterr().err
     assert main([*base, "--set=task.name=bridge", "--out", str(tmp_path / "z")]) == 2
     assert "task.name" in capsys.readouterr().err
+
+
+def cli(*args, timeout=300):
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    return subprocess.run([sys.executable, "-m", "pdns_jax.run", *args], env=env,
+                          capture_output=True, text=True, timeout=timeout)
+
+
+def test_damaged_checkpoints_are_one_clean_line(tmp_path):
+    """A truncated checkpoint file, and a checkpoint of another population size, each give one
+    line naming what is wrong, on every try (orbax reads are never started on them)."""
+    out = tmp_path / "run"
+    run(tiny_config("budget.generations=2", "run.checkpoint_every=1"), out)
+    config = tmp_path / "edited.toml"
+    config.write_text((out / "config.toml").read_text())
+    data = max((p for p in (out / "checkpoints" / "2").rglob("*") if p.is_file()),
+               key=lambda p: p.stat().st_size)
+    size = data.stat().st_size
+    pristine = data.read_bytes()
+    data.write_bytes(pristine[: size // 2])
+    for _ in range(3):
+        proc = cli("--config", str(config), "--out", str(out), "--resume")
+        assert proc.returncode == 4
+        assert proc.stderr.splitlines() == [proc.stderr.strip()], proc.stderr[-3000:]
+        assert data.name in proc.stderr and f"{size // 2} bytes, {size} were written" in (
+            proc.stderr)
+    data.write_bytes(pristine)
+    edited = (out / "config.toml").read_text().replace("pop_size = 8", "pop_size = 24")
+    for path in (config, out / "config.toml"):  # as if the run folder's config were edited
+        path.write_text(edited)
+    for _ in range(3):
+        proc = cli("--config", str(config), "--out", str(out), "--resume")
+        assert proc.returncode == 4
+        assert proc.stderr.splitlines() == [proc.stderr.strip()], proc.stderr[-3000:]
+        assert "(8, 10, 4), this run needs (24, 10, 4)" in proc.stderr
+
+
+def test_resume_refuses_a_changed_search_setting(tmp_path):
+    """Editing the config file, or --set, on resume: a setting that defines the search is one
+    error line with both values; nothing in the run folder changes."""
+    out = tmp_path / "run"
+    run(tiny_config(), out, stop_after=2)
+    before = (out / "config.toml").read_text()
+    edited = tmp_path / "edited.toml"
+    edited.write_text(before.replace("seed = 0", "seed = 7"))
+    proc = cli("--config", str(edited), "--out", str(out), "--resume")
+    assert proc.returncode == 2
+    assert proc.stderr.strip() == ("error: --resume: run.seed is 0 in the run and 7 now; only "
+                                   "budget.generations, run.log_every, run.checkpoint_every, "
+                                   "run.progress may change on resume")
+    proc = cli("--config", str(out / "config.toml"), "--out", str(out), "--resume",
+               "--set=algorithm.p_add=0.9")
+    assert proc.returncode == 2 and "algorithm.p_add is 0.1 in the run and 0.9 now" in (
+        proc.stderr)
+    assert (out / "config.toml").read_text() == before
+
+
+def test_resume_applies_records_and_prints_an_allowed_change(tmp_path, capsys):
+    """A longer budget and a progress report on resume: applied, printed, stored in config.toml
+    and in the results with the generation it took effect; progress lines (stderr is not a
+    terminal here) report real throughput from the first one."""
+    out = tmp_path / "run"
+    run(tiny_config(), out, stop_after=5)
+    args = ["--config", str(out / "config.toml"), "--out", str(out), "--resume",
+            "--set=budget.generations=12", "--set=run.progress=true"]
+    capsys.readouterr()
+    assert main(args) == 0
+    err = capsys.readouterr().err.splitlines()
+    assert "resume: budget.generations = 12 (was 10) from generation 5" in err
+    assert "resume: run.progress = True (was False) from generation 5" in err
+    lines = [line for line in err if line.startswith("gen ")]
+    assert [int(line.split()[1].split("/")[0]) for line in lines] == list(range(6, 13))
+    for line in lines:
+        rate = float(line.split()[2])
+        assert rate > 0 and "ETA" in line and "\r" not in line
+    assert "generations = 12" in (out / "config.toml").read_text()
+    res = load(out)
+    assert "generations = 12" in res["attrs"]["config"]
+    changes = config_changes(res["attrs"])
+    assert {(c["generation"], c["key"], c["old"], c["new"]) for c in changes} == {
+        (5, "budget.generations", 10, 12), (5, "run.progress", False, True)}
+    assert [g["generation"] for g in res["generations"]] == list(range(13))
+    assert res["front"] is not None
+
+
+def test_hypervolume_reference_is_the_tasks_and_moves(straight):
+    """The reference is the task's fixed point (recorded in the results); a run whose best
+    compliance falls shows a growing hypervolume, by log10 of the factor it fell by."""
+    from pdns_jax.metrics import HypervolumeReference
+    from pdns_jax.tasks import make_task
+
+    res = load(straight)
+    reference = HypervolumeReference.from_attrs(res["attrs"])
+    expected = make_task(tiny_config()).hv_reference
+    for got, want in zip(vars(reference).values(), vars(expected).values(), strict=True):
+        np.testing.assert_array_equal(got, want)
+    gens = [g for g in res["generations"] if (g["constraints"] <= 0).any()]
+    hv = np.array([reference(g["objectives"], g["constraints"]) for g in gens])
+    best = np.array([g["objectives"][g["constraints"] <= 0].min() for g in gens])
+    assert best[-1] < best[0] and hv[-1] > hv[0] > 0, (best, hv)
+    np.testing.assert_allclose(hv[-1] - hv[0], np.log10(best[0] / best[-1]), rtol=1e-9)
 
 
 def test_corrupt_checkpoint_is_an_error(tmp_path):
@@ -135,13 +240,10 @@ def test_corrupt_checkpoint_is_an_error(tmp_path):
 def test_unwritable_folder_is_a_one_line_error(tmp_path):
     blocker = tmp_path / "a_file"
     blocker.write_text("not a folder")
-    args = ["--config", str(ROOT / "configs/demo.toml"), "--out", str(blocker / "run")]
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    proc = subprocess.run([sys.executable, "-m", "pdns_jax.run", *args], env=env,
-                          capture_output=True, text=True, timeout=300)
-    assert proc.returncode != 0
-    err = proc.stderr
-    assert err.startswith("error:") and len(err.strip().splitlines()) == 1
+    proc = cli("--config", str(ROOT / "configs/demo.toml"), "--out", str(blocker / "run"))
+    assert proc.returncode == 3
+    assert proc.stderr.strip() == (f"error: cannot create the run folder {blocker / 'run'}: "
+                                   f"{blocker} is a file")
 
 
 def test_two_devices_give_the_single_device_result(straight, tmp_path):
@@ -193,3 +295,44 @@ def test_disk_full_is_a_one_line_error(tmp_path, capsys, monkeypatch):
     assert main([*base, "--out", str(tmp_path / "run")]) == 1
     err = capsys.readouterr().err.strip()
     assert err.startswith("error: No space left on device") and len(err.splitlines()) == 1
+
+
+class _Stream(io.StringIO):
+    def __init__(self, tty):
+        super().__init__()
+        self.tty = tty
+
+    def isatty(self):
+        return self.tty
+
+
+def test_progress_is_a_bar_on_a_terminal_and_plain_lines_in_a_log():
+    """A terminal gets one redrawn line; a log gets a line every total // 20 generations, each
+    with throughput counted from the starting state (a resume: generation 40 here)."""
+    from types import SimpleNamespace
+
+    from pdns_jax.metrics import HypervolumeReference
+    from pdns_jax.run import Progress
+
+    reference = HypervolumeReference(np.array([1.0]), np.ones(1), np.zeros(1, bool))
+
+    def state(g):
+        return SimpleNamespace(generation=g, n_evals=10 * g, objectives=np.full((3, 1), 0.5),
+                               constraints=np.zeros(3), fitness=np.array([np.inf, 1.0, 2.0]))
+
+    for tty in (True, False):
+        stream = _Stream(tty)
+        progress = Progress(100, True, reference, state(40), stream=stream)
+        for g in range(41, 101):
+            progress.update(state(g))
+        progress.close()
+        text = stream.getvalue()
+        if tty:
+            assert text.count("\r") == 60 and text.endswith("\n") and text.count("\n") == 1
+            assert "[########################] gen 100/100" in text
+        else:
+            lines = text.splitlines()
+            assert [int(line.split()[1].split("/")[0]) for line in lines] == list(
+                range(45, 101, 5))
+            assert all(float(line.split()[2]) > 0 for line in lines)
+            assert "front    1  HV 0.5  elapsed 0:00:00  ETA 0:00:00" in lines[-1]

@@ -39,7 +39,7 @@ def test_linked_and_unlinked_designs():
     nodes[1, :2, 2] = 1.0
     ev = jax.jit(task.evaluate)(Population(jnp.asarray(nodes), jnp.asarray(alive)))
     assert ev.objectives.shape == (2, 1) and ev.descriptors.shape == (2, 10)
-    assert float(ev.constraints[1]) == 1.0  # not linked: infeasible
+    assert float(ev.constraints[1]) >= 1.0  # not linked: infeasible
     assert float(ev.constraints[0]) < 1.0 and float(ev.objectives[0, 0]) < float(
         ev.objectives[1, 0])
     assert np.isfinite(np.asarray(ev.objectives)).all() and (np.asarray(ev.overflow) == 0).all()
@@ -48,3 +48,45 @@ def test_linked_and_unlinked_designs():
 def test_too_many_initial_nodes_names_the_key():
     with pytest.raises(ConfigError, match="genotype.n_init"):
         make_task(load("configs/inverter.toml", ["genotype.n_max=8", "genotype.n_init=6"]))
+
+
+def test_failed_or_inaccurate_solves_are_infeasible():
+    """A design whose solve is not OK is infeasible (1 + excess), whatever its volume; a sound
+    linked design's constraint is its volume excess. Random MBB designs give both kinds."""
+    from fem_jax import linear
+    from fem_jax.solvers import SolveStatus
+    from pdns_jax.genotype import random_population
+
+    task = make_task(load("configs/mbb.toml", ["task.nelx=30", "task.nely=10"]))
+    pop = random_population(jax.random.key(3), task.space, 48, 8)
+    ev = jax.jit(task.evaluate)(pop)
+    status, c = np.asarray(ev.status), np.asarray(ev.constraints)
+    rho = jax.vmap(lambda n, a: task.design(n, a)[1])(pop.nodes, pop.alive)
+    excess = np.asarray(jax.vmap(lambda r: linear.volume_fraction(task.problem, r))(rho)) - 0.3
+    bad = status != SolveStatus.OK
+    assert bad.any() and (~bad).any(), np.bincount(status)
+    np.testing.assert_allclose(c[bad], 1.0 + np.maximum(excess[bad], 0.0), rtol=1e-12)
+    sound = ~bad & (c < 1.0)
+    assert sound.any()
+    np.testing.assert_allclose(c[sound], excess[sound], rtol=1e-12, atol=1e-15)
+
+
+@pytest.mark.parametrize("name, volume", [("mbb", False), ("mbb", True), ("inverter", False)])
+def test_hypervolume_reference_is_fixed_per_problem(name, volume):
+    """Compliance: 100 x the full solid's; mechanism output: 0; volume fraction: 1."""
+    from fem_jax import linear
+
+    task = make_task(load(f"configs/{name}.toml", ["task.nelx=24", "task.nely=8",
+                                                   "genotype.n_init=8",
+                                                   f"task.volume_objective={str(volume).lower()}"]))
+    ref = task.hv_reference
+    assert ref.point.shape == ref.unit.shape == ref.log.shape == (task.n_objectives,)
+    if name == "mbb":
+        solid = float(linear.evaluate(task.problem, np.ones((8, 24)))[0])
+        assert ref.unit[0] == pytest.approx(solid, rel=1e-12) and ref.log[0]
+        assert ref.point[0] == pytest.approx(9.0)  # log10(E_0 / E_min): the all-void domain
+        assert ref.normalise([[10 * solid] + [0.5] * volume])[0, 0] == pytest.approx(1.0)
+    else:
+        assert ref.point[0] == 0.0 and not ref.log[0]
+    if volume:
+        assert ref.point[1] == 1.0 and not ref.log[1]

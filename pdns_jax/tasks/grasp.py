@@ -51,6 +51,7 @@ from fem_jax.simulate import Scene, make_simulator, pad_dirichlet
 from pdns_jax.descriptors import DEFAULT_DESCRIPTOR, DescriptorInput, check_names, descriptor
 from pdns_jax.genotype import DesignSpace, Population
 from pdns_jax.graph import decode_graph, reachable
+from pdns_jax.metrics import HypervolumeReference
 from pdns_jax.phenotype import Rasteriser, admissible_fraction, densities, rasterise
 from pdns_jax.tasks.base import Evaluation
 
@@ -227,6 +228,13 @@ class GraspTask:
     @property
     def mesh(self) -> StructuredMesh:
         return self.rasteriser.mesh
+
+    @property
+    def hv_reference(self) -> HypervolumeReference:
+        """Fixed hypervolume reference: every objective as it is (N mm, mm^3) against 0, the
+        score of a finger that holds nothing, so only designs that hold an object count."""
+        m = self.n_objectives
+        return HypervolumeReference(np.zeros(m), np.ones(m), np.zeros(m, bool))
 
     @property
     def region(self):

@@ -6,8 +6,10 @@ problem loads and supports the structure, and gives the batched evaluation the e
 genotypes → graph → element densities → linear FEM → objectives, descriptors, constraint.
 
 Constraint (feasible when <= 0): the volume fraction minus the limit for designs whose graph
-links all boundary-condition nodes; 1 for designs that do not (their load is carried by void
-material only), so constraint-domination ranks them below every connected design.
+links all boundary-condition nodes and whose solve succeeded (``SolveStatus.OK``). A design
+whose graph does not link them (its load is carried by void material only) or whose solve
+failed or is inaccurate gets ``1 + max(excess, 0)``: infeasible, so constraint-domination ranks
+it below every sound design, its objective value is never trusted.
 
 Lengths are in element units (the problems use unit square elements).
 """
@@ -15,6 +17,8 @@ Lengths are in element units (the problems use unit square elements).
 from __future__ import annotations
 
 import dataclasses
+import functools
+import math
 
 import jax
 import jax.numpy as jnp
@@ -22,9 +26,11 @@ import numpy as np
 
 from fem_jax import linear, problems
 from fem_jax.problems import Problem
+from fem_jax.solvers import SolveStatus
 from pdns_jax.descriptors import DEFAULT_DESCRIPTOR, DescriptorInput, check_names, descriptor
 from pdns_jax.genotype import DesignSpace, Population
 from pdns_jax.graph import decode_graph, reachable
+from pdns_jax.metrics import HypervolumeReference
 from pdns_jax.phenotype import Rasteriser, densities, rasterise
 from pdns_jax.tasks.base import Evaluation
 
@@ -69,6 +75,26 @@ class StructuralTask:
     features: tuple[str, ...] = DEFAULT_DESCRIPTOR
     volume_objective: bool = False
     fem_batch: int | None = None  # FEM solves vmapped together; None: the whole batch at once
+
+    @functools.cached_property
+    def hv_reference(self) -> HypervolumeReference:
+        """Fixed hypervolume reference (:class:`~pdns_jax.metrics.HypervolumeReference`).
+
+        Compliance in decades above the full solid domain's, ``log10(C / C_solid)``, against
+        that of the all-void domain, ``log10(E_0 / E_min)`` (9 for top88's contrast; 12 when
+        ``E_min = 0``), so every design that carries its load counts and each halving of the
+        best compliance moves the curve by the same amount.
+        Mechanism output in mm against 0 (no motion); volume fraction against 1."""
+        if self.problem.kind == "compliance":
+            solid = linear.evaluate(self.problem, jnp.ones((self.mesh.nely, self.mesh.nelx)))[0]
+            mat = self.problem.material
+            void = math.log10(mat.e0 / mat.e_min) if mat.e_min > 0 else 12.0
+            point, unit, log = [void], [float(solid)], [True]
+        else:
+            point, unit, log = [0.0], [1.0], [False]
+        if self.volume_objective:
+            point, unit, log = point + [1.0], unit + [1.0], log + [False]
+        return HypervolumeReference(np.array(point), np.array(unit), np.array(log))
 
     @property
     def n_objectives(self) -> int:
@@ -123,7 +149,9 @@ class StructuralTask:
         seed = jnp.arange(self.space.n_max) == 0
         linked = jax.vmap(lambda a: reachable(a, seed)[: self.space.n_fixed].all())(
             graphs.adjacency)
-        constraint = jnp.where(linked, volume - self.problem.volfrac, 1.0)
+        excess = volume - self.problem.volfrac
+        sound = linked & (status == SolveStatus.OK)
+        constraint = jnp.where(sound, excess, 1.0 + jnp.maximum(excess, 0.0))
         return Evaluation(objectives, desc, constraint, status, overflow)
 
 
