@@ -5,7 +5,7 @@ Schema (``docs/results.md``)::
     /                       attrs: config (TOML), version, task, n_objectives, hv_reference,
                             config_changes (JSON list of settings changed on resume)
     /generations            one row per logged generation, appended:
-        generation [G], n_evals [G]                   (written last: the commit of a row)
+        generation [G], n_evals [G], time [G]         (written last: the commit of a row)
         nodes [G, N, n_max, 4], alive [G, N, n_max], objectives [G, N, m],
         descriptors [G, N, d], constraints [G, N], status [G, N], overflow [G, N],
         fitness [G, N]
@@ -20,9 +20,9 @@ Write path: the file is created complete (header and empty datasets) in a tempor
 is renamed into place, then opened in HDF5's single-writer/multiple-reader (SWMR) mode, in
 which the library orders its writes so that the file is readable at every moment. A logged
 generation extends each dataset by one row, flushes, then commits the row by extending
-``generation`` and ``n_evals`` and flushing again (and ``fsync``): its cost does not depend on
-how many generations came before. A run killed at any moment leaves a file that holds every
-committed generation; it is read with ``swmr=True`` (what :func:`load` does), since a killed
+``generation``, ``n_evals`` and ``time`` and flushing again (and ``fsync``): its cost does not
+depend on how many generations came before. A run killed at any moment leaves a file that holds
+every committed generation; it is read with ``swmr=True`` (what :func:`load` does), since a killed
 writer leaves its SWMR mark in the file. The rare whole-file rewrites (a resume, the final front)
 go through a temporary copy that is synced and renamed over the file.
 """
@@ -32,6 +32,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import time
 from pathlib import Path
 
 import h5py
@@ -40,7 +41,7 @@ import numpy as np
 _COMPRESS = {"compression": "gzip", "compression_opts": 4}
 _FIELDS = ("nodes", "alive", "objectives", "descriptors", "constraints", "status", "overflow",
            "fitness")
-_COMMIT = ("generation", "n_evals")
+_COMMIT = ("generation", "n_evals", "time")  # time: Unix time of the log (s)
 
 
 def _replace_atomically(path: Path, write, *, start_from: Path | None = None) -> None:
@@ -83,7 +84,8 @@ def _create_log(f, attrs: dict, template: dict, rows: dict | None = None) -> Non
     group = f.create_group("generations")
     n_rows = 0 if rows is None else len(rows["generation"])
     for name in _COMMIT:
-        data = np.zeros(0, np.int64) if rows is None else np.asarray(rows[name], np.int64)
+        dtype = np.float64 if name == "time" else np.int64
+        data = np.zeros(0, dtype) if rows is None else np.asarray(rows[name], dtype)
         group.create_dataset(name, data=data, maxshape=(None,), chunks=(256,))
     for name in _FIELDS:
         value = np.asarray(template[name])
@@ -126,7 +128,8 @@ class ResultsWriter:
         self._fd = os.open(self.path, os.O_RDONLY)
 
     def append_generation(self, generation: int, n_evals: int, record: dict) -> None:
-        """Append one logged generation (``record`` holds the arrays of ``_FIELDS``)."""
+        """Append one logged generation (``record`` holds the arrays of ``_FIELDS``), stamped
+        with the current time."""
         group = self._file["generations"]
         row = group["generation"].shape[0]
         for name in _FIELDS:
@@ -134,9 +137,10 @@ class ResultsWriter:
             data.resize(row + 1, axis=0)
             data[row] = np.asarray(record[name])
         self._file.flush()
-        for name, value in zip(_COMMIT, (generation, n_evals), strict=True):
+        for name, value in zip(_COMMIT, (int(generation), int(n_evals), time.time()),
+                               strict=True):
             group[name].resize(row + 1, axis=0)
-            group[name][row] = int(value)
+            group[name][row] = value
         self._file.flush()
         os.fsync(self._fd)
 
@@ -195,11 +199,12 @@ def load(path) -> dict:
                 raise OSError("not a pdns_jax results file of this version (no "
                               "/generations/generation)")
             n = _committed_rows(group)
-            columns = {k: group[k][:n] for k in (*_COMMIT, *_FIELDS)}
+            columns = {k: group[k][:n] for k in (*_COMMIT, *_FIELDS) if k in group}
+            columns.setdefault("time", np.full(n, np.nan))  # files written before it existed
             for i in range(n):
                 rec = {k: columns[k][i] for k in _FIELDS}
                 rec.update(generation=int(columns["generation"][i]),
-                           n_evals=int(columns["n_evals"][i]))
+                           n_evals=int(columns["n_evals"][i]), time=float(columns["time"][i]))
                 out["generations"].append(rec)
             if "front" in f:
                 front = _read_tree(f["front"])

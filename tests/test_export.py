@@ -11,46 +11,11 @@ import numpy as np
 import pytest
 import shapely
 
-from pdns_jax import config as config_lib
 from pdns_jax.export import ExportError, export_design, main
 from pdns_jax.geometry import topology
 from pdns_jax.graph import decode_graph
-from pdns_jax.results import ResultsWriter
-from pdns_jax.tasks import make_task
-from pdns_jax.tasks.grasp import chain_design, reference_finger
 
 ROOT = Path(__file__).parent.parent
-
-
-@pytest.fixture(scope="module")
-def grasp_run(tmp_path_factory):
-    """A run folder whose front holds the reference finger, a finger made of two pieces (one
-    from F, one from S) and an empty design, written as a run writes it."""
-    config = config_lib.load(ROOT / "configs" / "grasp_small.toml")
-    task = make_task(config)
-    finger = reference_finger(task)
-    (fx, fy), (sx, sy) = task.space.to_physical(task.space.fixed_array()[:, :2]).tolist()
-    split = chain_design(task.space, [([(fx, fy), (fx + 20, fy)], 0.8),
-                                      ([(sx, sy), (sx + 20, sy)], 0.8)], 2.0)
-    empty = np.asarray(finger.nodes)
-    nodes = np.concatenate([finger.nodes, split.nodes, empty])
-    alive = np.concatenate([finger.alive, split.alive,
-                            np.arange(task.space.n_max)[None] < task.space.n_fixed])
-    n = nodes.shape[0]
-    rec = {"nodes": nodes, "alive": alive, "objectives": -np.ones((n, 4)),
-           "descriptors": np.zeros((n, 10)), "constraints": -np.ones(n),
-           "status": np.zeros(n, np.int32), "overflow": np.zeros(n, np.int32),
-           "fitness": np.full(n, np.inf)}
-    out = tmp_path_factory.mktemp("grasp") / "run"
-    out.mkdir()
-    attrs = {"config": config.to_toml(), "version": "0", "task": "grasp", "n_objectives": 4,
-             "config_changes": "[]", **task.hv_reference.attrs()}
-    writer = ResultsWriter(out / "results.h5", attrs=attrs, template=rec)
-    writer.append_generation(0, n, rec)
-    rho = np.stack([np.asarray(task.design(nodes[i], alive[i])[1]) for i in range(n)])
-    writer.write_front(rec, rho, task.mesh, extras={"status": np.zeros((n, 4), np.int32)},
-                       objective_names=list(task.objective_names))
-    return out, task, rec, rho
 
 
 def svg_shape(path):

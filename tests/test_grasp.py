@@ -97,6 +97,19 @@ def test_idle_finger_scores_zero_and_is_dominated(evaluated):
     assert np.all(ref <= idle) and np.any(ref < idle)
 
 
+def test_hypervolume_counts_fingers_that_hold_some_objects(task, evaluated):
+    """Against the fixed reference (+1 in every objective): a finger that holds nothing has
+    hypervolume 1; the reference finger adds its scores; a finger that holds only the large
+    rigid disc still counts."""
+    _, ev = evaluated
+    reference = task.hv_reference
+    idle, finger = ev.objectives[1:2], ev.objectives[0:1]
+    assert reference(idle, np.zeros(1)) == pytest.approx(1.0)
+    assert reference(finger, np.zeros(1)) == pytest.approx(np.prod(1.0 - finger[0]))
+    partial = np.array([[finger[0, 0], 0.0, 0.0, 0.0]])
+    assert reference(partial, np.zeros(1)) == pytest.approx(1.0 - finger[0, 0]) > 1.0
+
+
 def test_over_the_volume_limit_is_infeasible(task, designs, evaluated):
     """The constraint is V - V_max for a linked design whose simulations converged."""
     _, ev = evaluated

@@ -30,6 +30,8 @@ def write_run(path, generations):
 
 def assert_generations(res, generations):
     assert [g["generation"] for g in res["generations"]] == list(generations)
+    times = [g["time"] for g in res["generations"]]
+    assert times == sorted(times) and all(t > 1.7e9 for t in times)  # Unix times, in order
     for g in res["generations"]:
         expected = record(g["generation"])
         assert g["n_evals"] == 10 * g["generation"]

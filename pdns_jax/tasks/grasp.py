@@ -231,10 +231,12 @@ class GraspTask:
 
     @property
     def hv_reference(self) -> HypervolumeReference:
-        """Fixed hypervolume reference: every objective as it is (N mm, mm^3) against 0, the
-        score of a finger that holds nothing, so only designs that hold an object count."""
+        """Fixed hypervolume reference: every objective as it is (mm^3, N mm) against +1, one
+        unit worse than a finger that holds nothing (score 0). A population that holds nothing
+        has hypervolume 1; a finger that holds some objects and not others still counts (with
+        the reference at 0 only fingers holding every object would)."""
         m = self.n_objectives
-        return HypervolumeReference(np.zeros(m), np.ones(m), np.zeros(m, bool))
+        return HypervolumeReference(np.ones(m), np.ones(m), np.zeros(m, bool))
 
     @property
     def region(self):
