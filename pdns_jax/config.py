@@ -177,7 +177,7 @@ class Config:
             tables = values if isinstance(values, list) else [values]
             for table in tables:
                 lines.append(f"[[{section}]]" if isinstance(values, list) else f"[{section}]")
-                lines += [f"{key} = {_toml_value(v)}" for key, v in table.items()]
+                lines += [f"{key} = {toml_value(v)}" for key, v in table.items()]
                 lines.append("")
         return "\n".join(lines)
 
@@ -185,13 +185,14 @@ class Config:
 _GRASP_ONLY = ("grasp", "scenario")
 
 
-def _toml_value(v) -> str:
+def toml_value(v) -> str:
+    """``v`` written as a TOML value (``true``, ``"text"``, ``[1, 2]``, ``0.5``)."""
     if isinstance(v, bool):
         return "true" if v else "false"
     if isinstance(v, str):
         return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
     if isinstance(v, list):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+        return "[" + ", ".join(toml_value(x) for x in v) + "]"
     return repr(v)
 
 
@@ -322,7 +323,7 @@ def resume_changes(stored: Config, requested: Config) -> list[tuple[str, Any, An
         key, was, now = forbidden[0]
         more = f" (and {len(forbidden) - 1} more)" if len(forbidden) > 1 else ""
         raise ConfigError(
-            f"--resume: {key} is {_toml_value(was)} in the run and {_toml_value(now)} now; "
+            f"--resume: {key} is {toml_value(was)} in the run and {toml_value(now)} now; "
             f"only {', '.join(RESUMABLE)} may change on resume{more}")
     return changed
 

@@ -22,9 +22,10 @@ which the library orders its writes so that the file is readable at every moment
 generation extends each dataset by one row, flushes, then commits the row by extending
 ``generation``, ``n_evals`` and ``time`` and flushing again (and ``fsync``): its cost does not
 depend on how many generations came before. A run killed at any moment leaves a file that holds
-every committed generation; it is read with ``swmr=True`` (what :func:`load` does), since a killed
-writer leaves its SWMR mark in the file. The rare whole-file rewrites (a resume, the final front)
-go through a temporary copy that is synced and renamed over the file.
+every committed generation; since a killed writer leaves its SWMR mark in the file, plain
+readers refuse it and it is read with ``swmr=True`` (which :func:`load` falls back to). The
+rare whole-file rewrites (a resume, the final front) go through a temporary copy that is synced
+and renamed over the file.
 """
 
 from __future__ import annotations
@@ -107,11 +108,13 @@ class ResultsWriter:
 
     ``ResultsWriter(path, attrs=..., template=record)`` starts a new file; with
     ``keep_through=g`` it reopens an existing one (a resume), keeping the generations logged up
-    to ``g`` and the file's attributes updated with ``attrs``. Close it with :meth:`close`.
+    to ``g`` and the file's attributes updated with ``attrs``. ``last_generation`` is the
+    generation of the last row (None when there is none). Close it with :meth:`close`.
     """
 
     def __init__(self, path, *, attrs: dict, template: dict, keep_through: int | None = None):
         self.path = Path(path)
+        self.last_generation = None
         if keep_through is None:
             _replace_atomically(self.path, lambda f: _create_log(f, attrs, template))
         else:
@@ -120,6 +123,8 @@ class ResultsWriter:
             rows = {k: np.array([g[k] for g in kept]) for k in (*_COMMIT, *_FIELDS)}
             merged = {**old["attrs"], **attrs}
             _replace_atomically(self.path, lambda f: _create_log(f, merged, template, rows))
+            if kept:
+                self.last_generation = kept[-1]["generation"]
         self._open()
 
     def _open(self) -> None:
@@ -143,6 +148,7 @@ class ResultsWriter:
             group[name][row] = value
         self._file.flush()
         os.fsync(self._fd)
+        self.last_generation = int(generation)
 
     def write_front(self, record: dict, densities: np.ndarray, mesh, *, extras=None,
                     objective_names=()) -> None:
@@ -178,6 +184,18 @@ def config_changes(attrs: dict) -> list[dict]:
     return json.loads(attrs.get("config_changes", "[]"))
 
 
+def _open_for_reading(path: Path) -> h5py.File:
+    """Open plainly, which rejects a truncated or damaged file at once; a file that a running
+    or killed SWMR writer holds is refused that way and opened in SWMR read mode instead (SWMR
+    reads retry damaged metadata for minutes, so they are never the first try)."""
+    try:
+        return h5py.File(path, "r")
+    except OSError as err:
+        if "already open for write" not in str(err):
+            raise
+        return h5py.File(path, "r", swmr=True)
+
+
 def load(path) -> dict:
     """Read a results file (or a run folder holding ``results.h5``) into NumPy arrays; also a
     file that a running or killed run is writing (opened in SWMR read mode).
@@ -192,7 +210,7 @@ def load(path) -> dict:
     if not path.exists():
         raise FileNotFoundError(f"no results file at {path}")
     try:
-        with h5py.File(path, "r", swmr=True) as f:
+        with _open_for_reading(path) as f:
             out = {"attrs": dict(f.attrs), "generations": [], "front": None}
             group = f["generations"]
             if "generation" not in group:

@@ -16,6 +16,7 @@ truncation). Errors in the input give one line on stderr and a non-zero exit.
 from __future__ import annotations
 
 import argparse
+import fcntl
 import json
 import signal
 import sys
@@ -143,7 +144,8 @@ class Progress:
     """Progress on stderr: generation, evaluations/s, front size, hypervolume (computed on the
     host only when shown), elapsed time and ETA. On a terminal a bar redrawn each generation;
     otherwise (a log file, CI) one plain line every ``total // 20`` generations or every minute.
-    Throughput counts from the state the run starts (or resumes) from."""
+    The first generation after a start or resume includes compiling the evaluation, so its line
+    says so; later lines count throughput and ETA from the end of that generation."""
 
     def __init__(self, total: int, enabled: bool, reference: HypervolumeReference,
                  state: EngineState, stream=None):
@@ -151,24 +153,30 @@ class Progress:
         self.stream = stream or sys.stderr
         self.tty = self.stream.isatty()
         self.every = 1 if self.tty else max(1, total // 20)
-        self.gen0, self.evals0 = int(state.generation), int(state.n_evals)
         self.start = self.last_line = time.perf_counter()
+        self.mark = (self.start, int(state.n_evals), int(state.generation))
+        self.first = True  # the next generation is the first since the start
 
     def update(self, state: EngineState) -> None:
         if not self.enabled:
             return
         generation, now = int(state.generation), time.perf_counter()
+        t0, evals0, gen0 = self.mark
+        first, self.first = self.first, False
+        if first:  # from here on, throughput without compilation
+            self.mark = (now, int(state.n_evals), generation)
         due = generation % self.every == 0 or generation == self.total
-        if not (self.tty or due or now - self.last_line >= 60):
+        if not (self.tty or first or due or now - self.last_line >= 60):
             return
         self.last_line = now
-        elapsed = max(now - self.start, 1e-9)
-        rate = (int(state.n_evals) - self.evals0) / elapsed
-        eta = (self.total - generation) * elapsed / max(generation - self.gen0, 1)
+        span = max(now - t0, 1e-9)
+        rate = (int(state.n_evals) - evals0) / span
+        eta = (self.total - generation) * span / max(generation - gen0, 1)
         n_front = int(np.asarray(front_mask(state)).sum())
         hv = self.reference(state.objectives, state.constraints)
-        text = (f"gen {generation}/{self.total}  {rate:7.1f} evals/s  front {n_front:4d}  "
-                f"HV {hv:.4g}  elapsed {_clock(elapsed)}  ETA {_clock(eta)}")
+        note = " (first generation, compile included)" if first else ""
+        text = (f"gen {generation}/{self.total}  {rate:7.1f} evals/s{note}  front {n_front:4d}"
+                f"  HV {hv:.4g}  elapsed {_clock(now - self.start)}  ETA {_clock(eta)}")
         if self.tty:
             width = 24
             done = int(width * generation / max(self.total, 1))
@@ -192,21 +200,54 @@ class RunFolderError(Exception):
     nothing to resume."""
 
 
+def _started(out: Path) -> bool:
+    """Whether ``out`` holds a run that logged its initial population (a start killed before
+    that left nothing to keep, and is started again)."""
+    return (out / "results.h5").exists() or any(
+        p.name.isdigit() for p in (out / "checkpoints").glob("*"))
+
+
 def _prepare_folder(out: Path, resume: bool) -> None:
     if out.exists() and not out.is_dir():
         raise RunFolderError(f"--out {out} is a file, not a folder")
     parent = next((p for p in out.parents if p.exists()), None)
     if parent is not None and not parent.is_dir():
         raise RunFolderError(f"cannot create the run folder {out}: {parent} is a file")
-    markers = [out / "config.toml", out / "results.h5", out / "checkpoints"]
     if resume:
-        for marker in markers:
-            if not marker.exists():
-                raise RunFolderError(f"--resume: {out} has no {marker.name}: nothing to resume")
+        if not _started(out):
+            raise RunFolderError(f"--resume: {out} holds no started run (no results.h5, no "
+                                 "checkpoint): nothing to resume; start it without --resume")
+        for marker in ("config.toml", "results.h5"):
+            if not (out / marker).exists():
+                raise RunFolderError(f"--resume: {out} has no {marker}: nothing to resume")
+        if not any(p.name.isdigit() for p in (out / "checkpoints").glob("*")):
+            raise RunFolderError(f"--resume: {out}/checkpoints holds no checkpoint: nothing "
+                                 "to resume")
         return
-    if any(m.exists() for m in markers):
+    if _started(out):
         raise RunFolderError(f"{out} holds another run; pass --resume or choose another --out")
     out.mkdir(parents=True, exist_ok=True)
+
+
+class _FolderLock:
+    """An exclusive lock on ``DIR/.lock`` for the whole run, so that a second process (a resume
+    started while the run goes on) is refused instead of replacing the file the run writes."""
+
+    def __init__(self, out: Path):
+        self.path = out / ".lock"
+
+    def __enter__(self):
+        self.handle = open(self.path, "a")
+        try:
+            fcntl.flock(self.handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            self.handle.close()
+            raise RunFolderError(f"another process is running in {self.path.parent}") from None
+        return self
+
+    def __exit__(self, *exc):
+        fcntl.flock(self.handle, fcntl.LOCK_UN)
+        self.handle.close()
 
 
 class _Interrupt:
@@ -244,22 +285,27 @@ def run(config, out: Path, *, resume: bool = False, stop_after: int | None = Non
     """
     with _Interrupt() as interrupt:
         _prepare_folder(out, resume)
-        changes = []
-        if resume:
-            changes = config_lib.resume_changes(config_lib.load(out / "config.toml"), config)
-        task = make_task(config)
-        if not resume:
-            (out / "config.toml").write_text(config.to_toml(), encoding="utf-8")
-        checkpoints = Checkpointer(out / "checkpoints")
-        engine, writer = build_engine(config, task), None
-        try:
-            state, writer = _start(config, task, engine, out, resume, changes, checkpoints)
-            return _loop(config, task, engine, state, out, stop_after, interrupt, checkpoints,
-                         writer)
-        finally:  # also on errors: an open manager leaves orbax's event loop behind
-            checkpoints.close()
-            if writer is not None:
-                writer.close()
+        with _FolderLock(out):
+            return _locked_run(config, out, resume, stop_after, interrupt)
+
+
+def _locked_run(config, out, resume, stop_after, interrupt) -> Path:
+    changes = []
+    if resume:
+        changes = config_lib.resume_changes(config_lib.load(out / "config.toml"), config)
+    task = make_task(config)
+    if not resume:
+        (out / "config.toml").write_text(config.to_toml(), encoding="utf-8")
+    checkpoints = Checkpointer(out / "checkpoints")
+    engine, writer = build_engine(config, task), None
+    try:
+        state, writer = _start(config, task, engine, out, resume, changes, checkpoints)
+        return _loop(config, task, engine, state, out, stop_after, interrupt, checkpoints,
+                     writer)
+    finally:  # also on errors: an open manager leaves orbax's event loop behind
+        checkpoints.close()
+        if writer is not None:
+            writer.close()
 
 
 def _start(config, task, engine, out, resume, changes, checkpoints):
@@ -272,8 +318,12 @@ def _start(config, task, engine, out, resume, changes, checkpoints):
                  "n_objectives": task.n_objectives, **task.hv_reference.attrs(),
                  "config_changes": "[]"}
         writer = ResultsWriter(out / "results.h5", attrs=attrs, template=record(state))
-        checkpoints.save(state, 0)
-        writer.append_generation(0, int(state.n_evals), record(state))
+        try:
+            checkpoints.save(state, 0)
+            writer.append_generation(0, int(state.n_evals), record(state))
+        except BaseException:
+            writer.close()
+            raise
         return state, writer
     state = checkpoints.restore(initial_state(config, task, engine, evaluate, shape_only=True))
     generation = int(state.generation)
@@ -283,11 +333,17 @@ def _start(config, task, engine, out, resume, changes, checkpoints):
     writer = ResultsWriter(out / "results.h5", template=record(state), keep_through=generation,
                            attrs={"config": config.to_toml(),
                                   "config_changes": json.dumps(recorded)})
-    if changes:
-        (out / "config.toml").write_text(config.to_toml(), encoding="utf-8")
-        for key, was, now in changes:
-            print(f"resume: {key} = {now} (was {was}) from generation {generation}",
-                  file=sys.stderr)
+    try:
+        if writer.last_generation != generation:  # the checkpoint's generation was not logged
+            writer.append_generation(generation, int(state.n_evals), record(state))
+        if changes:
+            (out / "config.toml").write_text(config.to_toml(), encoding="utf-8")
+    except BaseException:
+        writer.close()
+        raise
+    for key, was, now in changes:
+        print(f"resume: {key} = {config_lib.toml_value(now)} (was {config_lib.toml_value(was)})"
+              f" from generation {generation}", file=sys.stderr)
     return state, writer
 
 
@@ -298,7 +354,7 @@ def _loop(config, task, engine, state, out, stop_after, interrupt, checkpoints, 
     progress = Progress(config.budget.generations, config.run.progress, task.hv_reference,
                         state)
 
-    logged = int(state.generation)  # the starting state is in the results already
+    logged = writer.last_generation  # the starting state is in the results already
 
     def log(state):
         nonlocal logged

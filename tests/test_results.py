@@ -1,5 +1,7 @@
 """The results file: append-only generations that survive a kill, resume rewrites, the front."""
 
+import os
+
 import h5py
 import numpy as np
 import pytest
@@ -116,3 +118,20 @@ def test_unreadable_file_is_an_error(tmp_path):
     path.write_bytes(b"not hdf5")
     with pytest.raises(OSError, match="cannot read results file"):
         load(path)
+
+
+def test_a_truncated_file_is_an_error_at_once(tmp_path):
+    """Read in another process with a time limit: SWMR reads of a damaged file retry for
+    minutes, so load must not start with one."""
+    import subprocess
+    import sys
+
+    path = tmp_path / "results.h5"
+    write_run(path, range(30)).close()
+    os.truncate(path, path.stat().st_size // 2)
+    code = ("import sys; from pdns_jax.results import load\n"
+            "try:\n    load(sys.argv[1])\nexcept OSError as err:\n    print(err); sys.exit(3)")
+    proc = subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True,
+                          text=True, timeout=60)
+    assert proc.returncode == 3 and "cannot read results file" in proc.stdout, proc.stderr
+    assert "truncated" in proc.stdout

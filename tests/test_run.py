@@ -193,7 +193,7 @@ def test_resume_applies_records_and_prints_an_allowed_change(tmp_path, capsys):
     assert main(args) == 0
     err = capsys.readouterr().err.splitlines()
     assert "resume: budget.generations = 12 (was 10) from generation 5" in err
-    assert "resume: run.progress = True (was False) from generation 5" in err
+    assert "resume: run.progress = true (was false) from generation 5" in err
     lines = [line for line in err if line.startswith("gen ")]
     assert [int(line.split()[1].split("/")[0]) for line in lines] == list(range(6, 13))
     for line in lines:
@@ -207,6 +207,12 @@ def test_resume_applies_records_and_prints_an_allowed_change(tmp_path, capsys):
         (5, "budget.generations", 10, 12), (5, "run.progress", False, True)}
     assert [g["generation"] for g in res["generations"]] == list(range(13))
     assert res["front"] is not None
+    assert "compile included" in lines[0] and "compile" not in lines[1]
+    # a finished run takes a longer budget too
+    assert main([*args[:5], "--set=budget.generations=14"]) == 0
+    res = load(out)
+    assert [g["generation"] for g in res["generations"]] == list(range(15))
+    assert res["front"] is not None and len(config_changes(res["attrs"])) == 3
 
 
 def test_hypervolume_reference_is_the_tasks_and_moves(straight):
@@ -278,6 +284,49 @@ def test_killed_run_leaves_a_readable_results_file(tmp_path):
     res = load(out)
     gens = [g["generation"] for g in res["generations"]]
     assert len(gens) >= 3 and gens == list(range(len(gens)))
+    # the killed run resumes (from checkpoint 0, the only one) to a shorter budget
+    args = ["--config", str(out / "config.toml"), "--out", str(out), "--resume",
+            "--set=budget.generations=2"]
+    assert main(args) == 0
+    res = load(out)
+    assert [g["generation"] for g in res["generations"]] == [0, 1, 2] and res["front"] is not None
+
+
+def test_resume_logs_a_checkpoint_generation_that_was_not_logged(tmp_path):
+    """Logged every 2, checkpointed every 3; a kill after checkpoint 3 (simulated by removing
+    checkpoint 4) resumes from 3 and logs it, then goes on."""
+    import shutil
+
+    out = tmp_path / "run"
+    config = tiny_config("run.log_every=2", "run.checkpoint_every=3")
+    run(config, out, stop_after=4)
+    shutil.rmtree(out / "checkpoints" / "4")
+    (out / "checkpoints" / "digests" / "4.json").unlink()
+    run(config, out, resume=True, stop_after=6)
+    assert [g["generation"] for g in load(out)["generations"]] == [0, 2, 3, 4, 6]
+
+
+def test_a_start_killed_before_its_first_log_starts_again(tmp_path, capsys):
+    """config.toml and an empty checkpoints folder, as a kill during the first evaluation
+    leaves them: a fresh start goes ahead, a resume says there is nothing to resume."""
+    out = tmp_path / "run"
+    (out / "checkpoints").mkdir(parents=True)
+    (out / "config.toml").write_text("[task]\n")
+    base = ["--config", str(ROOT / "configs/demo.toml"), "--out", str(out)]
+    base += [f"--set={s}" for s in TINY + ["budget.generations=1"]]
+    assert main([*base, "--resume"]) == 3
+    assert "holds no started run" in capsys.readouterr().err
+    assert main(base) == 0
+    assert [g["generation"] for g in load(out)["generations"]] == [0, 1]
+
+
+def test_a_second_process_in_the_same_folder_is_refused(straight, capsys):
+    from pdns_jax.run import _FolderLock
+
+    args = ["--config", str(straight / "config.toml"), "--out", str(straight), "--resume"]
+    with _FolderLock(straight):  # as a run in progress holds it
+        assert main(args) == 3
+    assert capsys.readouterr().err.strip() == f"error: another process is running in {straight}"
 
 
 def test_disk_full_is_a_one_line_error(tmp_path, capsys, monkeypatch):
@@ -295,6 +344,9 @@ def test_disk_full_is_a_one_line_error(tmp_path, capsys, monkeypatch):
     assert main([*base, "--out", str(tmp_path / "run")]) == 1
     err = capsys.readouterr().err.strip()
     assert err.startswith("error: No space left on device") and len(err.splitlines()) == 1
+    fds = [os.readlink(f"/proc/self/fd/{fd}") for fd in os.listdir("/proc/self/fd")
+           if os.path.exists(f"/proc/self/fd/{fd}")]
+    assert not any(path.endswith("run/results.h5") for path in fds), fds
 
 
 class _Stream(io.StringIO):
@@ -332,7 +384,9 @@ def test_progress_is_a_bar_on_a_terminal_and_plain_lines_in_a_log():
             assert "[########################] gen 100/100" in text
         else:
             lines = text.splitlines()
-            assert [int(line.split()[1].split("/")[0]) for line in lines] == list(
+            assert [int(line.split()[1].split("/")[0]) for line in lines] == [41] + list(
                 range(45, 101, 5))
+            assert "(first generation, compile included)" in lines[0]
+            assert not any("compile" in line for line in lines[1:])
             assert all(float(line.split()[2]) > 0 for line in lines)
             assert "front    1  HV 0.5  elapsed 0:00:00  ETA 0:00:00" in lines[-1]

@@ -39,7 +39,7 @@ def test_linked_and_unlinked_designs():
     nodes[1, :2, 2] = 1.0
     ev = jax.jit(task.evaluate)(Population(jnp.asarray(nodes), jnp.asarray(alive)))
     assert ev.objectives.shape == (2, 1) and ev.descriptors.shape == (2, 10)
-    assert float(ev.constraints[1]) >= 1.0  # not linked: infeasible
+    assert float(ev.constraints[1]) == 1.0  # not linked: infeasible (1 + no excess)
     assert float(ev.constraints[0]) < 1.0 and float(ev.objectives[0, 0]) < float(
         ev.objectives[1, 0])
     assert np.isfinite(np.asarray(ev.objectives)).all() and (np.asarray(ev.overflow) == 0).all()
@@ -73,7 +73,8 @@ def test_failed_or_inaccurate_solves_are_infeasible():
 
 @pytest.mark.parametrize("name, volume", [("mbb", False), ("mbb", True), ("inverter", False)])
 def test_hypervolume_reference_is_fixed_per_problem(name, volume):
-    """Compliance: 100 x the full solid's; mechanism output: 0; volume fraction: 1."""
+    """Compliance in decades above the full solid's against 9 (the all-void domain at
+    E_min = 1e-9 E_0); mechanism output against 0; volume fraction against 1."""
     from fem_jax import linear
 
     task = make_task(load(f"configs/{name}.toml", ["task.nelx=24", "task.nely=8",
