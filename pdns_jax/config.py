@@ -19,9 +19,11 @@ class ConfigError(ValueError):
     """A configuration problem, with a one-line message naming the key."""
 
 
-def _field(default, *, lo=None, hi=None, lo_open=False, choices=None, doc=""):
-    """A config key: its default, bounds (``lo``, exclusive if ``lo_open``; ``hi``) or choices."""
-    meta = {"lo": lo, "hi": hi, "lo_open": lo_open, "choices": choices, "doc": doc}
+def _field(default, *, lo=None, hi=None, lo_open=False, choices=None, points=False, doc=""):
+    """A config key: its default, bounds (``lo``, exclusive if ``lo_open``; ``hi``) or choices;
+    ``points``: a list of ``[x, y]`` number pairs instead of a list of strings."""
+    meta = {"lo": lo, "hi": hi, "lo_open": lo_open, "choices": choices, "points": points,
+            "doc": doc}
     if isinstance(default, list):
         return dataclasses.field(default_factory=lambda: list(default), metadata=meta)
     return dataclasses.field(default=default, metadata=meta)
@@ -102,10 +104,12 @@ class ScenarioConfig:
     """One grasp scenario (a ``[[scenario]]`` table); the four of SPEC's table by default."""
 
     name: str = _field("f1", doc="objective name (unique)")
-    object: str = _field("disc", choices=("disc",), doc="object shape")
+    object: str = _field("disc", choices=("disc", "polygon"), doc="object shape")
     object_x: float = _field(28.0, doc="object centre (mm)")
     object_y: float = _field(-18.0)
-    diameter: float = _field(35.0, lo=0.0, lo_open=True, doc="object diameter (mm)")
+    diameter: float = _field(35.0, lo=0.0, lo_open=True, doc="disc: diameter (mm)")
+    vertices: list = _field([], points=True, doc="polygon (rigid): outline [[x, y], ...] (mm) "
+                            "relative to (object_x, object_y), without repeating the first")
     soft: bool = _field(False, doc="deformable object (true) or rigid")
     object_E: float = _field(0.5, lo=0.0, lo_open=True, doc="soft object's Young's modulus (MPa)")
     object_nu: float = _field(0.45, lo=0.0, hi=0.499, doc="soft object's Poisson's ratio")
@@ -211,6 +215,14 @@ def _check_value(where: str, field: dataclasses.Field, value: Any, hint) -> Any:
     elif hint is str:
         if not isinstance(value, str):
             raise ConfigError(f"{where}: must be a string, got {value!r}")
+    elif hint is list and meta.get("points"):
+        def number(x):
+            return isinstance(x, (int, float)) and not isinstance(x, bool)
+
+        if not isinstance(value, list) or not all(
+                isinstance(p, list) and len(p) == 2 and all(map(number, p)) for p in value):
+            raise ConfigError(f"{where}: must be a list of [x, y] number pairs, got {value!r}")
+        value = [[float(x), float(y)] for x, y in value]
     elif hint is list:
         if not isinstance(value, list) or not all(isinstance(x, str) for x in value):
             raise ConfigError(f"{where}: must be a list of strings, got {value!r}")

@@ -18,7 +18,9 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.collections import PolyCollection  # noqa: E402
 from matplotlib.patches import Circle, Wedge  # noqa: E402
+from matplotlib.patches import Polygon as PolygonPatch  # noqa: E402
 
+from fem_jax.contact import Polygon  # noqa: E402
 from fem_jax.contact.soft import SoftDisc  # noqa: E402
 from fem_jax.simulate import make_simulator  # noqa: E402
 from pdns_jax.plot import _draw_polygon, _draw_region  # noqa: E402
@@ -28,8 +30,8 @@ _OBJECT = "#d9822b"
 
 
 def _draw_object(ax, scenario, coords=None):
-    """The scenario's object: a rigid disc, or the soft half-disc (deformed when ``coords``,
-    the soft mesh's current node positions ``[n_nodes, 2]``, are given)."""
+    """The scenario's object: a rigid disc or polygon, or the soft half-disc (deformed when
+    ``coords``, the soft mesh's current node positions ``[n_nodes, 2]``, are given)."""
     obj = scenario.obstacle
     if obj is None:
         return
@@ -40,6 +42,9 @@ def _draw_object(ax, scenario, coords=None):
             quads = coords[obj.mesh.elements]
             ax.add_collection(PolyCollection(quads, facecolors=_OBJECT, edgecolors="none",
                                              alpha=0.45))
+        return
+    if isinstance(obj, Polygon):
+        ax.add_patch(PolygonPatch(obj.vertices, closed=True, color=_OBJECT, alpha=0.6, lw=0))
         return
     ax.add_patch(Circle(obj.centre, obj.radius, color=_OBJECT, alpha=0.6, lw=0))
 

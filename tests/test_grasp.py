@@ -7,12 +7,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import shapely
 
 from pdns_jax import config as config_lib
 from pdns_jax.config import ConfigError
 from pdns_jax.genotype import Population
 from pdns_jax.tasks import make_task
-from pdns_jax.tasks.grasp import chain_design, reference_finger
+from pdns_jax.tasks.grasp import chain_design, polygon_outline, reference_finger
 
 # 1 mm elements, short load paths, coarse soft objects: the same scenes at test cost.
 SMALL = {"task": {"name": "grasp", "nelx": 50, "nely": 26},
@@ -107,7 +108,8 @@ def test_hypervolume_counts_fingers_that_hold_some_objects(task, evaluated):
     assert reference(idle, np.zeros(1)) == pytest.approx(1.0)
     assert reference(finger, np.zeros(1)) == pytest.approx(np.prod(1.0 - finger[0]))
     partial = np.array([[finger[0, 0], 0.0, 0.0, 0.0]])
-    assert reference(partial, np.zeros(1)) == pytest.approx(1.0 - finger[0, 0]) > 1.0
+    assert reference(partial, np.zeros(1)) == pytest.approx(1.0 - finger[0, 0])
+    assert 1.0 - finger[0, 0] > 1.0
 
 
 def test_over_the_volume_limit_is_infeasible(task, designs, evaluated):
@@ -153,6 +155,18 @@ def test_failed_simulation_gets_its_status_and_the_worst_treatment(task):
     ({"scenario": [{"name": "f1", "colour": 1}]}, "scenario[0].colour: unknown key"),
     ({"grasp": {"sliding_y": -17.9}}, "boundary node sliding"),
     ({"algorithm": {"gradient_steps": 2}}, "only available for the structural tasks"),
+    ({"scenario": [{"name": "f1", "object": "polygon", "vertices": [[0, 0], [1, 0]]}]},
+     "scenario[0] (f1).vertices: a polygon needs at least 3 vertices, got 2"),
+    ({"scenario": [{"name": "f1", "object": "polygon",
+                    "vertices": [[0, 0], [4, 4], [4, 0], [0, 4]]}]}, "simple polygon"),
+    ({"scenario": [{"name": "f1", "object": "polygon", "vertices": [[0, 0], [4, 0], [0, 4]],
+                    "soft": True}]}, "polygon objects are rigid"),
+    ({"scenario": [{"name": "f1", "object": "polygon", "vertices": [[0, 0], [4, 0], [0, 4]],
+                    "object_x": 300.0}]}, "the polygon (bounds"),
+    ({"scenario": [{"name": "f1", "vertices": [[0, 0], [4, 0], [0, 4]]}]},
+     "only a polygon object has vertices"),
+    ({"scenario": [{"name": "f1", "object": "polygon", "vertices": [[0, 0], [4, "a"]]}]},
+     "must be a list of [x, y] number pairs"),
 ])
 def test_bad_scenes_are_one_clear_line(sections, message):
     with pytest.raises(ConfigError, match=None) as err:
@@ -247,3 +261,30 @@ def test_grasp_run_through_the_cli_writes_plots_and_resumes_bit_identically(tmp_
             np.testing.assert_array_equal(ga[key], gb[key])
     np.testing.assert_array_equal(a["front"]["extras"]["histories"]["f1"]["pull_force"],
                                   b["front"]["extras"]["histories"]["f1"]["pull_force"])
+
+
+def test_polygon_object_pulls_like_the_disc_it_approximates():
+    """The large rigid disc (f1) against a rigid 64-gon of its upper half, vertices at
+    r (1 + (1 - cos(pi/64))/2) so that the facets straddle the circle (closed below the
+    symmetry plane): the reference finger's pull force agrees to 5 % in every pull step. (Its
+    contact area does not: polygon vertex pairs take pressure that the contact length does not
+    count, docs/scenes.md.)"""
+    config = small_config()
+    disc = config.scenario[0]
+    n, r = 64, 0.5 * disc.diameter
+    rv = r * (1 + (1 - np.cos(np.pi / n)) / 2)
+    arc = [[float(rv * np.cos(t)), float(rv * np.sin(t))] for t in np.linspace(0, np.pi, n + 1)]
+    polygon = dataclasses.replace(disc, name="p1", object="polygon",
+                                  vertices=arc + [[-rv, -2.0], [rv, -2.0]])
+    config.scenario = [disc, polygon]
+    task = make_task(config)
+    keep_out = shapely.Polygon(polygon_outline(polygon)).buffer(config.grasp.clearance)
+    assert task.region.intersection(keep_out).area < 1e-9  # no material starts in the object
+    ev = jax.tree_util.tree_map(np.asarray, jax.jit(task.evaluate)(reference_finger(task)))
+    assert np.all(ev.extras["status"] == 0)
+    pull = slice(disc.close_steps, None)
+    f_disc = ev.extras["histories"]["f1"]["pull_force"][0, pull]
+    f_poly = ev.extras["histories"]["p1"]["pull_force"][0, pull]
+    assert f_disc.min() > 0.1
+    np.testing.assert_allclose(f_poly, f_disc, rtol=0.05)
+    assert np.all(ev.extras["histories"]["p1"]["min_distance"][0] > 0)

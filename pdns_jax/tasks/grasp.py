@@ -7,8 +7,9 @@ nodes F (fixed) and S (driven) are graph nodes of every design and pads of mesh 
 simulation. Each scenario: closure (S moves ``delta_y`` towards the symmetry plane
 ``y = y0`` in ``close_steps`` steps), then pull (F and S translate ``delta_x`` along -x in
 ``pull_steps`` steps) while the object stays in place; the symmetry plane is a frictionless
-rigid wall (the mirror finger moves the same way along x). The object is a rigid disc or a soft
-half-disc on its own mesh (symmetric about the plane).
+rigid wall (the mirror finger moves the same way along x). The object is a rigid disc, a rigid
+simple polygon (concave allowed; ``object = "polygon"`` with ``vertices``) or a soft half-disc on
+its own mesh (symmetric about the plane).
 
 Objectives (minimised, more negative is better), with ``F_pull = -sum of the pads' reactions
 along x`` (N; positive when the object holds the finger back; exactly 0 in a step where no force
@@ -42,7 +43,7 @@ import jax.numpy as jnp
 import numpy as np
 import shapely
 
-from fem_jax.contact import ContactModel, Disc, Wall
+from fem_jax.contact import ContactModel, Disc, Polygon, Wall
 from fem_jax.contact.soft import SoftDisc
 from fem_jax.materials import Material
 from fem_jax.mesh import StructuredMesh
@@ -68,7 +69,7 @@ class Scenario:
       scene: the :class:`fem_jax.simulate.Scene`. path: ``[n_steps, n_dofs]`` pad displacements.
       base: ``[n_steps, 2]`` displacement of the base (F and S move together along x; S also
         closes along y) at the end of each step (mm).
-      obstacle: the object (``Disc`` or ``SoftDisc``), or None without contact.
+      obstacle: the object (``Disc``, ``Polygon`` or ``SoftDisc``), or None without contact.
       simulate: ``make_simulator(scene)``.
     """
 
@@ -89,14 +90,24 @@ class Scenario:
         return -self.base[self.spec.close_steps - 1:, 0]
 
 
+def polygon_outline(spec) -> np.ndarray:
+    """``[n, 2]`` vertices (mm) of a polygon scenario's object, placed at its position."""
+    return np.asarray(spec.vertices, float) + np.array([spec.object_x, spec.object_y])
+
+
 def admissible_region(setup, scenarios, mesh: StructuredMesh):
     """The mesh-rounded admissible region (see the module docstring) as Shapely geometry."""
     from pdns_jax.geometry import rectangle_minus_discs
 
     bounds = (setup.x0, setup.x0 + setup.width, setup.y0 + setup.clearance,
               setup.y0 + setup.height)
-    discs = [(s.object_x, s.object_y, 0.5 * s.diameter) for s in scenarios if s.contact]
+    objects = [s for s in scenarios if s.contact]
+    discs = [(s.object_x, s.object_y, 0.5 * s.diameter) for s in objects if s.object == "disc"]
     region = rectangle_minus_discs(bounds, discs, clearance=setup.clearance)
+    for s in objects:
+        if s.object == "polygon":
+            region = region.difference(
+                shapely.Polygon(polygon_outline(s)).buffer(setup.clearance, quad_segs=16))
     inside = admissible_fraction(mesh, region) >= 1.0 - 1e-9
     iy, ix = np.nonzero(inside)
     if iy.size == 0:
@@ -112,7 +123,12 @@ def _check_scenario(i, s, setup) -> None:
     where = f"scenario[{i}] ({s.name})"
     xmin, xmax = setup.x0, setup.x0 + setup.width
     ymin, ymax = setup.y0, setup.y0 + setup.height
-    r = 0.5 * s.diameter
+    if s.object == "polygon":
+        _check_polygon(where, s, (xmin, xmax, ymin, ymax))
+    elif s.vertices:
+        raise ConfigError(f"{where}.vertices: only a polygon object has vertices (object = "
+                          f"{s.object!r})")
+    r = 0.5 * s.diameter if s.object == "disc" else math.inf
     gap = math.hypot(s.object_x - min(max(s.object_x, xmin), xmax),
                      s.object_y - min(max(s.object_y, ymin), ymax))
     if gap >= r:
@@ -129,6 +145,24 @@ def _check_scenario(i, s, setup) -> None:
     if s.self_contact:
         raise ConfigError(f"{where}.self_contact: self-contact of the gripper is not "
                           "implemented; set it to false")
+
+
+def _check_polygon(where, s, box) -> None:
+    from pdns_jax.config import ConfigError
+
+    if len(s.vertices) < 3:
+        raise ConfigError(f"{where}.vertices: a polygon needs at least 3 vertices, got "
+                          f"{len(s.vertices)}")
+    outline = shapely.Polygon(polygon_outline(s))
+    if not outline.is_valid or outline.area <= 0:
+        raise ConfigError(f"{where}.vertices: the outline must be a simple polygon "
+                          f"({shapely.is_valid_reason(outline)})")
+    if s.soft:
+        raise ConfigError(f"{where}.soft: a soft object is a half-disc; polygon objects are "
+                          "rigid")
+    if not outline.intersects(shapely.box(box[0], box[2], box[1], box[3])):
+        raise ConfigError(f"{where}.object_x: the polygon (bounds {outline.bounds}) lies "
+                          f"outside the domain [{box[0]}, {box[1]}] x [{box[2]}, {box[3]}]")
 
 
 def build_scenario(spec, setup, mesh: StructuredMesh, material: Material) -> Scenario:
@@ -155,7 +189,8 @@ def build_scenario(spec, setup, mesh: StructuredMesh, material: Material) -> Sce
             obstacle = SoftDisc(centre, radius, obj, n_radial=setup.soft_radial, mu=mu)
             contact = ContactModel((wall,), dhat_rel=setup.dhat_rel, soft=obstacle)
         else:
-            obstacle = Disc(centre, radius, mu=mu)
+            obstacle = (Polygon(polygon_outline(spec), mu=mu) if spec.object == "polygon"
+                        else Disc(centre, radius, mu=mu))
             contact = ContactModel((wall, obstacle), dhat_rel=setup.dhat_rel)
     newton = NewtonConfig(max_iters=spec.newton_iters, rtol=setup.newton_rtol)
     scene = Scene(mesh, dirichlet, pad_of_dof, 2, material, inertia=spec.inertia,
