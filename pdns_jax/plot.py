@@ -121,7 +121,8 @@ def plot_design(nodes, alive, space, rasteriser=None, region=None, path=None):
     return fig
 
 
-def _front_of(rec) -> np.ndarray:
+def front_of(rec) -> np.ndarray:
+    """``[N]`` bool: the feasible, finite, non-dominated rows of a logged record."""
     return np.isinf(rec["fitness"]) & (rec["constraints"] <= 0) & np.isfinite(
         rec["objectives"]).all(1)
 
@@ -157,7 +158,7 @@ def plot_run(run_dir, *, gallery_size: int = 6, seed: int = 0, frames: bool = Tr
 
     g = np.array([r["generation"] for r in gens])
     hv = [reference(r["objectives"], r["constraints"]) for r in gens]
-    n_front = [int(_front_of(r).sum()) for r in gens]
+    n_front = [int(front_of(r).sum()) for r in gens]
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(9, 3.2))
     a1.plot(g, hv, marker=".")
     a1.set(xlabel="generation", ylabel="hypervolume (normalised objectives)",
@@ -170,7 +171,7 @@ def plot_run(run_dir, *, gallery_size: int = 6, seed: int = 0, frames: bool = Tr
     plt.close(fig)
 
     last = gens[-1]
-    f, front = last["objectives"], _front_of(last)
+    f, front = last["objectives"], front_of(last)
     import jax
 
     rho = jax.jit(jax.vmap(lambda n, a: task.design(n, a)[1]))(last["nodes"], last["alive"])

@@ -27,6 +27,7 @@ import numpy as np  # noqa: E402
 
 from pdns_jax import config as config_lib  # noqa: E402
 from pdns_jax.metrics import HypervolumeReference  # noqa: E402
+from pdns_jax.plot import front_of  # noqa: E402
 from pdns_jax.results import load  # noqa: E402
 from pdns_jax.tasks import make_task  # noqa: E402
 
@@ -38,8 +39,7 @@ def _front_designs(res) -> tuple[dict, bool]:
     if res["front"] is not None:
         return res["front"], True
     last = res["generations"][-1]
-    front = np.isinf(last["fitness"]) & (last["constraints"] <= 0) & np.isfinite(
-        last["objectives"]).all(1)
+    front = front_of(last)
     return {k: v[front] for k, v in last.items() if isinstance(v, np.ndarray)}, False
 
 
@@ -47,7 +47,7 @@ def _progress(res, reference: HypervolumeReference, path: Path) -> None:
     gens = res["generations"]
     g = np.array([r["generation"] for r in gens])
     hv = [reference(r["objectives"], r["constraints"]) for r in gens]
-    n_front = [int((np.isinf(r["fitness"]) & (r["constraints"] <= 0)).sum()) for r in gens]
+    n_front = [int(front_of(r).sum()) for r in gens]
     t = np.array([r["time"] for r in gens])
     evals = np.array([r["n_evals"] for r in gens], float)
     fig, axes = plt.subplots(1, 3, figsize=(12, 3.0))

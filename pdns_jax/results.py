@@ -100,7 +100,7 @@ def _create_log(f, attrs: dict, template: dict, rows: dict | None = None) -> Non
 def _committed_rows(group) -> int:
     """Rows present in every dataset of ``/generations`` (a killed writer may have extended
     some datasets and not others; the commit datasets are extended last)."""
-    return min(group[name].shape[0] for name in (*_COMMIT, *_FIELDS) if name in group)
+    return min(group[name].shape[0] for name in (*_COMMIT, *_FIELDS))
 
 
 class ResultsWriter:
@@ -179,6 +179,15 @@ class ResultsWriter:
             self._file = None
 
 
+def load_attrs(path) -> dict:
+    """The root attributes of a results file (config, reference, changes), without its data."""
+    try:
+        with _open_for_reading(Path(path)) as f:
+            return dict(f.attrs)
+    except OSError as err:
+        raise OSError(f"cannot read results file {path}: {err}") from err
+
+
 def config_changes(attrs: dict) -> list[dict]:
     """The settings changed on resume, ``[{"generation", "key", "old", "new"}, ...]``."""
     return json.loads(attrs.get("config_changes", "[]"))
@@ -217,8 +226,7 @@ def load(path) -> dict:
                 raise OSError("not a pdns_jax results file of this version (no "
                               "/generations/generation)")
             n = _committed_rows(group)
-            columns = {k: group[k][:n] for k in (*_COMMIT, *_FIELDS) if k in group}
-            columns.setdefault("time", np.full(n, np.nan))  # files written before it existed
+            columns = {k: group[k][:n] for k in (*_COMMIT, *_FIELDS)}
             for i in range(n):
                 rec = {k: columns[k][i] for k in _FIELDS}
                 rec.update(generation=int(columns["generation"][i]),

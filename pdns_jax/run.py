@@ -38,7 +38,7 @@ from pdns_jax.metrics import HypervolumeReference
 from pdns_jax.operators import GraphVariation, graph_variation
 from pdns_jax.parallel import shard_batch
 from pdns_jax.refine import gradient_refiner
-from pdns_jax.results import ResultsWriter, config_changes, load
+from pdns_jax.results import ResultsWriter, config_changes, load_attrs
 from pdns_jax.tasks import make_task
 
 
@@ -200,11 +200,14 @@ class RunFolderError(Exception):
     nothing to resume."""
 
 
+def _has_checkpoint(out: Path) -> bool:
+    return any(p.name.isdigit() for p in (out / "checkpoints").glob("*"))
+
+
 def _started(out: Path) -> bool:
     """Whether ``out`` holds a run that logged its initial population (a start killed before
     that left nothing to keep, and is started again)."""
-    return (out / "results.h5").exists() or any(
-        p.name.isdigit() for p in (out / "checkpoints").glob("*"))
+    return (out / "results.h5").exists() or _has_checkpoint(out)
 
 
 def _prepare_folder(out: Path, resume: bool) -> None:
@@ -220,7 +223,7 @@ def _prepare_folder(out: Path, resume: bool) -> None:
         for marker in ("config.toml", "results.h5"):
             if not (out / marker).exists():
                 raise RunFolderError(f"--resume: {out} has no {marker}: nothing to resume")
-        if not any(p.name.isdigit() for p in (out / "checkpoints").glob("*")):
+        if not _has_checkpoint(out):
             raise RunFolderError(f"--resume: {out}/checkpoints holds no checkpoint: nothing "
                                  "to resume")
         return
@@ -327,7 +330,7 @@ def _start(config, task, engine, out, resume, changes, checkpoints):
         return state, writer
     state = checkpoints.restore(initial_state(config, task, engine, evaluate, shape_only=True))
     generation = int(state.generation)
-    recorded = config_changes(load(out)["attrs"])
+    recorded = config_changes(load_attrs(out / "results.h5"))
     recorded += [{"generation": generation, "key": k, "old": was, "new": now}
                  for k, was, now in changes]
     writer = ResultsWriter(out / "results.h5", template=record(state), keep_through=generation,
