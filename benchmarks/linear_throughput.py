@@ -2,9 +2,13 @@
 
 Compares the exact block-tridiagonal Cholesky of ``fem_jax.solvers`` (jitted, batched with
 ``vmap``; compile time reported separately) with per-design sparse direct solves of the same
-system: assembly + scipy ``spsolve`` (SuperLU) and, when scikit-sparse is importable, CHOLMOD
-(fresh symbolic analysis per design, and analysis reused across designs). Problem: the MBB
-half-beam (unit Q4, E_min = 1e-9, nu = 0.3, p = 3) with random densities in [0, 1].
+system, set up as a careful user would: the free-DOF matrix assembled straight into a fixed
+CSC pattern (index maps built once, no per-design slicing), then SuperLU (``splu`` with the
+symmetric ordering ``MMD_AT_PLUS_A``; scipy's default ``spsolve`` ordering, COLAMD, for
+reference) and, when scikit-sparse is importable, CHOLMOD (fresh symbolic analysis per design,
+and analysis reused across designs). Problem: the MBB half-beam (unit Q4, E_min = 1e-9, nu =
+0.3, p = 3) with random densities in [0, 1]. Times are medians over ``--repeats`` runs (after
+a warm-up run).
 
 Usage::
 
@@ -47,12 +51,14 @@ def _designs(problem, n, seed=0):
 
 
 def _time(fn, repeats):
+    """Median wall time of ``repeats`` calls after one warm-up call."""
+    fn()
     ts = []
     for _ in range(repeats):
         t = time.perf_counter()
         fn()
         ts.append(time.perf_counter() - t)
-    return min(ts)
+    return float(np.median(ts))
 
 
 def bench_jax(problem, batch, repeats, chunk):
@@ -62,41 +68,58 @@ def bench_jax(problem, batch, repeats, chunk):
     t = time.perf_counter()
     fn = fn.lower(rhos).compile()  # ahead of time: compile separately from the runs
     compile_s = time.perf_counter() - t
-    fn(rhos).block_until_ready()  # warm-up
     run = _time(lambda: fn(rhos).block_until_ready(), repeats)
     return compile_s, run
 
 
 class _Assembler:
-    """Sparse assembly of the reduced stiffness of ``problem`` (per-design cost measured)."""
+    """The free-DOF stiffness of ``problem`` in CSC form: the pattern and the map from element
+    entries to its nonzeros are built once; a design only scales and sums the entries."""
 
     def __init__(self, problem):
         mesh = problem.mesh
         ed = mesh.element_dofs
-        self.rows = np.repeat(ed, 8, 1).ravel()
-        self.cols = np.tile(ed, (1, 8)).ravel()
+        rows, cols = np.repeat(ed, 8, 1).ravel(), np.tile(ed, (1, 8)).ravel()
+        index = np.full(mesh.n_dofs, -1)
+        free = np.nonzero(~problem.fixed)[0]
+        index[free] = np.arange(free.size)
+        r, c = index[rows], index[cols]
+        keep = (r >= 0) & (c >= 0)
+        pattern = sp.csc_matrix((np.arange(1, keep.sum() + 1, dtype=float), (r[keep], c[keep])),
+                                shape=(free.size, free.size))
+        pattern.sum_duplicates()
+        # The nonzero each kept element entry adds to: a COO->CSC map through a dense key.
+        key = c[keep] * free.size + r[keep]
+        csc_rows = pattern.indices
+        csc_cols = np.repeat(np.arange(free.size), np.diff(pattern.indptr))
+        order = np.argsort(csc_cols * free.size + csc_rows)
+        self.slot = order[np.searchsorted((csc_cols * free.size + csc_rows)[order], key)]
+        self.keep = keep
+        self.pattern = pattern
         self.ke0 = linear.q4_stiffness(mesh.hx, mesh.hy, problem.material.nu).ravel()
-        self.free = np.nonzero(~problem.fixed)[0]
-        self.f = problem.load[self.free]
-        self.n = mesh.n_dofs
+        self.spring = np.asarray(problem.springs)[free]
+        self.diag = pattern.indptr[:-1] + np.array([
+            np.searchsorted(pattern.indices[pattern.indptr[j]:pattern.indptr[j + 1]], j)
+            for j in range(free.size)])
+        self.f = problem.load[free]
         self.mat = problem.material
-        self.springs = problem.springs
 
     def __call__(self, rho):
         e = self.mat.e_min + rho.reshape(-1) ** self.mat.penal * (self.mat.e0 - self.mat.e_min)
-        vals = (e[:, None] * self.ke0[None]).ravel()
-        k = sp.coo_matrix((vals, (self.rows, self.cols)), shape=(self.n, self.n)).tocsc()
-        k = k + sp.diags(self.springs)
-        return k[self.free][:, self.free].tocsc()
+        vals = (e[:, None] * self.ke0[None]).ravel()[self.keep]
+        data = np.bincount(self.slot, weights=vals, minlength=self.pattern.nnz)
+        data[self.diag] += self.spring
+        return sp.csc_matrix((data, self.pattern.indices, self.pattern.indptr),
+                             shape=self.pattern.shape)
 
 
-def bench_scipy(problem, n_designs, repeats):
+def bench_scipy(problem, n_designs, repeats, permc_spec):
     asm = _Assembler(problem)
     rhos = _designs(problem, n_designs)
 
     def run():
         for r in rhos:
-            u = spl.spsolve(asm(r), asm.f)
+            u = spl.splu(asm(r), permc_spec=permc_spec).solve(asm.f)
             float(asm.f @ u)
 
     return _time(run, repeats) / n_designs
@@ -149,9 +172,11 @@ def main(argv=None):
                 print(f"{tag:>8} {nfree:9d} {name:<26} {b:5d} {c:9.2f} "
                       f"{1e3 * t:10.2f} {b / t:10.1f}", flush=True)
         nref = args.reference_designs
-        t = bench_scipy(p, nref, args.repeats)
-        print(f"{tag:>8} {nfree:9d} {'scipy spsolve (SuperLU)':<26} {1:5d} {'-':>9} "
-              f"{1e3 * t:10.2f} {1 / t:10.1f}", flush=True)
+        for spec in ("MMD_AT_PLUS_A", "COLAMD"):
+            t = bench_scipy(p, nref, args.repeats, spec)
+            name = f"SuperLU {spec}"
+            print(f"{tag:>8} {nfree:9d} {name:<26} {1:5d} {'-':>9} "
+                  f"{1e3 * t:10.2f} {1 / t:10.1f}", flush=True)
         if cholmod is not None:
             for reuse in (False, True):
                 t = bench_cholmod(p, nref, args.repeats, reuse)

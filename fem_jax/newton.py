@@ -262,7 +262,7 @@ def newton_solve(potential, mesh, linear_solve, data, u0, fixed, u_target,
             d, lin_status = linear_solve(mesh, ke, fixed, rhs, springs)
             d = jnp.where(fixed, gap, d)
             descent = predictor | (jnp.dot(g_free, d) < 0)
-            # An INACCURATE solve (status 2: residual above the solver rtol, e.g. in float32)
+            # An INACCURATE solve (status 2: backward error above the solver rtol)
             # still gives a usable inexact-Newton direction; the line search guards it.
             ok = (lin_status != 1) & jnp.all(jnp.isfinite(d)) & descent
             return k + 1, jnp.where(ok, d, 0.0), ok

@@ -14,9 +14,14 @@ Contract of :func:`solve_spd` (one design; batch with ``jax.vmap``)::
 * Returns ``u`` float64 ``[n_dofs]`` and an int32 ``status`` (:class:`SolveStatus`): 0 = ok;
   1 = the matrix is not numerically positive definite on the free DOFs (a pivot is
   non-positive, non-finite or below ``pivot_tol`` times its diagonal entry: a zero-stiffness or
-  floating part); 2 = the relative residual ``||rhs_free - (K u)_free|| / ||rhs_free||``
-  (after ``refine`` steps of iterative refinement) exceeds ``rtol``. ``u`` is all zeros when
-  ``status == 1`` and always finite; gradients are zero for failed solves.
+  floating part); 2 = the normwise backward error ``||r|| / (|| |A| |u| || + ||b||)`` of the
+  eliminated system ``A u = b`` (``r = b - A u``; ``|A|`` assembled from the entrywise
+  absolute values ``|K_e|``) exceeds ``rtol``: ``u`` is not the exact solution of any nearby
+  system. A backward-stable float64 solve has a backward error of about 1e-16 however
+  ill-conditioned the matrix (void-heavy designs at stiffness contrast 1e-9 included), where
+  the plain relative residual ``||r|| / ||b||`` can be 1e-4: that is the conditioning, not a
+  bad solve (``benchmarks/solver_accuracy.py``). ``u`` is all zeros when ``status == 1``
+  and always finite; gradients are zero for failed solves.
 
 Method: when DOFs are ordered strip by strip (node columns if ``nelx >= nely``, else node rows),
 the assembled matrix is block tridiagonal with ``n_strips = max(nelx, nely) + 1`` diagonal blocks
@@ -49,8 +54,8 @@ import numpy as np
 
 from fem_jax.mesh import StructuredMesh
 
-__all__ = ["SolveStatus", "solve_spd", "matvec", "block_layout", "SpdFactors", "spd_factor",
-           "spd_apply"]
+__all__ = ["SolveStatus", "solve_spd", "backward_error", "matvec", "block_layout", "SpdFactors",
+           "spd_factor", "spd_apply"]
 
 
 class SolveStatus(enum.IntEnum):
@@ -207,8 +212,8 @@ def solve_spd(
     rhs,
     spring_diag=None,
     *,
-    refine: int = 1,
-    rtol: float = 1e-8,
+    refine: int = 0,
+    rtol: float = 1e-10,
     pivot_tol: float = 1e-14,
 ):
     """Solve ``K u = rhs`` on the free DOFs with ``u = rhs`` on ``fixed_dofs`` (see module doc).
@@ -219,8 +224,10 @@ def solve_spd(
       fixed_dofs: bool ``[n_dofs]``, Dirichlet DOFs.
       rhs: float64 ``[n_dofs]``: loads on free DOFs, prescribed values on fixed DOFs.
       spring_diag: float64 ``[n_dofs]`` grounded spring stiffnesses, or ``None``.
-      refine: steps of iterative refinement with the same factors (static).
-      rtol: relative residual above which ``status = INACCURATE``.
+      refine: steps of iterative refinement with the same factors (static). 0 by default:
+        with residuals in float64 a step makes the compliance of void-heavy designs less
+        accurate, not more (``benchmarks/solver_accuracy.py``).
+      rtol: normwise backward error above which ``status = INACCURATE``.
       pivot_tol: a pivot below ``pivot_tol`` times its diagonal entry means not positive definite.
 
     Returns:
@@ -284,20 +291,43 @@ def spd_apply(mesh: StructuredMesh, factors: SpdFactors, v):
     return _inverse(block_layout(mesh), factors.linvs, factors.ws, v)
 
 
+def _eliminated_rhs(mesh, ke, springs, free, rhs):
+    fixed = 1.0 - free
+    return free * (rhs - matvec(mesh, ke, fixed * rhs, springs)) + fixed * rhs
+
+
+def _backward_error(mesh, ke, springs, free, b, u):
+    res = jnp.linalg.norm(b - _apply(mesh, ke, springs, free, u))
+    scale = jnp.linalg.norm(_apply(mesh, jnp.abs(ke), jnp.abs(springs), free, jnp.abs(u)))
+    return res / jnp.maximum(scale + jnp.linalg.norm(b), jnp.finfo(u.dtype).tiny)
+
+
+def backward_error(mesh: StructuredMesh, element_matrices, fixed_dofs, rhs, u,
+                   spring_diag=None):
+    """Normwise backward error of a solution ``u`` of the system of :func:`solve_spd` (same
+    arguments): ``||b - A u|| / (|| |A| |u| || + ||b||)`` on the eliminated system ``A u = b``,
+    the smallest relative change of ``A`` and ``b`` of which ``u`` is the exact solution (up to
+    the bound ``|A| <= sum_e |K_e|``). About 1e-16 for a backward-stable float64 solve."""
+    ke = jnp.asarray(element_matrices)
+    free = 1.0 - jnp.asarray(fixed_dofs).astype(ke.dtype)
+    springs = jnp.zeros(mesh.n_dofs, ke.dtype) if spring_diag is None else jnp.asarray(
+        spring_diag, ke.dtype)
+    b = _eliminated_rhs(mesh, ke, springs, free, jnp.asarray(rhs, ke.dtype))
+    return _backward_error(mesh, ke, springs, free, b, jnp.asarray(u, ke.dtype))
+
+
 def _forward(mesh, refine, rtol, pivot_tol, ke, free, rhs, springs):
     layout = block_layout(mesh)
     perm = jnp.asarray(layout.perm)
     d, b = _assemble_blocks(layout, ke, springs[perm], free[perm])
     linvs, ws, ok = _factor(d, b, pivot_tol)
-    fixed = 1.0 - free
-    bvec = free * (rhs - matvec(mesh, ke, fixed * rhs, springs)) + fixed * rhs
+    bvec = _eliminated_rhs(mesh, ke, springs, free, rhs)
     u = _refined_solve(mesh, layout, linvs, ws, refine, ke, springs, free, bvec)
     ok = ok & jnp.all(jnp.isfinite(u))
-    res = jnp.linalg.norm(bvec - _apply(mesh, ke, springs, free, u))
-    rel = res / jnp.maximum(jnp.linalg.norm(bvec), jnp.finfo(u.dtype).tiny)
+    backward = _backward_error(mesh, ke, springs, free, bvec, u)
     status = jnp.where(
         ok,
-        jnp.where(rel <= rtol, SolveStatus.OK, SolveStatus.INACCURATE),
+        jnp.where(backward <= rtol, SolveStatus.OK, SolveStatus.INACCURATE),
         SolveStatus.NOT_POSITIVE_DEFINITE,
     ).astype(jnp.int32)
     u = jnp.where(ok, u, 0.0)

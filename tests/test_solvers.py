@@ -10,7 +10,7 @@ import scipy.sparse.linalg as spl
 import fem_jax  # noqa: F401  (enables float64)
 from fem_jax.linear import q4_stiffness
 from fem_jax.mesh import StructuredMesh
-from fem_jax.solvers import SolveStatus, block_layout, matvec, solve_spd
+from fem_jax.solvers import SolveStatus, backward_error, block_layout, matvec, solve_spd
 
 
 def _assemble(mesh, ke, spring=None):
@@ -102,6 +102,35 @@ def test_void_heavy_design_at_contrast_1e9(shape):
     assert res < 1e-8
     ref = _reference(mesh, ke, fixed, rhs)
     np.testing.assert_allclose(np.asarray(u), ref, atol=1e-8 * np.abs(ref).max())
+
+
+@pytest.mark.parametrize("void", [0.0, 0.3, 0.5, 0.7, 0.9])
+def test_status_tells_good_solves_from_bad_ones(void):
+    """Random pixel patterns up to 90 % void at contrast 1e-9 are ill-conditioned (relative
+    residuals far above round-off, up to 1e-4) but solved backward-stably: backward error about
+    1e-16 for our solve and for SuperLU's alike, status OK. An answer 1e-8 away from the
+    solution is not the exact solution of any nearby system: its backward error is above the
+    INACCURATE threshold (1e-10)."""
+    mesh = StructuredMesh.unit_elements(30, 10)
+    rho = np.where(np.random.default_rng(int(10 * void)).random(mesh.n_elements) < void, 0, 1.0)
+    ke = (1e-9 + rho * (1 - 1e-9))[:, None, None] * q4_stiffness(1.0, 1.0, 0.3)
+    fixed = np.zeros(mesh.n_dofs, bool)
+    fixed[mesh.dofs(mesh.edge_nodes("left"))] = True
+    rhs = np.zeros(mesh.n_dofs)
+    rhs[2 * mesh.node_id(30, 5) + 1] = -1.0
+    u, status = jax.jit(lambda k: solve_spd(mesh, k, fixed, rhs))(ke)
+    assert int(status) == SolveStatus.OK
+    assert float(backward_error(mesh, ke, fixed, rhs, u)) < 1e-14
+    k = _assemble(mesh, ke)
+    free = ~fixed
+    u_lu = np.zeros(mesh.n_dofs)
+    u_lu[free] = spl.splu(k[free][:, free].tocsc(), permc_spec="MMD_AT_PLUS_A").solve(rhs[free])
+    assert float(backward_error(mesh, ke, fixed, rhs, u_lu)) < 1e-14
+    if void >= 0.5:  # ill-conditioned: the plain relative residual is far above round-off
+        r = rhs[free] - k[free][:, free] @ np.asarray(u)[free]
+        assert np.linalg.norm(r) / np.linalg.norm(rhs) > 1e-11
+    wrong = np.asarray(u) * (1 + 1e-8 * np.random.default_rng(0).standard_normal(mesh.n_dofs))
+    assert float(backward_error(mesh, ke, fixed, rhs, wrong)) > 1e-10
 
 
 def test_floating_structure_returns_status_and_zero_gradient():

@@ -50,25 +50,29 @@ def test_too_many_initial_nodes_names_the_key():
         make_task(load("configs/inverter.toml", ["genotype.n_max=8", "genotype.n_init=6"]))
 
 
-def test_failed_or_inaccurate_solves_are_infeasible():
-    """A design whose solve is not OK is infeasible (1 + excess), whatever its volume; a sound
-    linked design's constraint is its volume excess. Random MBB designs give both kinds."""
+def test_unlinked_designs_are_infeasible():
+    """A design whose graph does not link the boundary nodes is infeasible (1 + excess),
+    whatever its volume; a linked design's constraint is its volume excess. Random MBB designs
+    give both kinds, and their solves are all OK (the status flags bad solves, not the
+    ill-conditioned systems of void-heavy designs)."""
     from fem_jax import linear
     from fem_jax.solvers import SolveStatus
     from pdns_jax.genotype import random_population
+    from pdns_jax.graph import decode_graph, reachable
 
     task = make_task(load("configs/mbb.toml", ["task.nelx=30", "task.nely=10"]))
     pop = random_population(jax.random.key(3), task.space, 48, 8)
     ev = jax.jit(task.evaluate)(pop)
     status, c = np.asarray(ev.status), np.asarray(ev.constraints)
+    assert np.all(status == SolveStatus.OK)
     rho = jax.vmap(lambda n, a: task.design(n, a)[1])(pop.nodes, pop.alive)
     excess = np.asarray(jax.vmap(lambda r: linear.volume_fraction(task.problem, r))(rho)) - 0.3
-    bad = status != SolveStatus.OK
-    assert bad.any() and (~bad).any(), np.bincount(status)
-    np.testing.assert_allclose(c[bad], 1.0 + np.maximum(excess[bad], 0.0), rtol=1e-12)
-    sound = ~bad & (c < 1.0)
-    assert sound.any()
-    np.testing.assert_allclose(c[sound], excess[sound], rtol=1e-12, atol=1e-15)
+    seed = np.arange(task.space.n_max) == 0
+    linked = np.array([bool(reachable(decode_graph(n, a, task.space).adjacency, seed)[
+        : task.space.n_fixed].all()) for n, a in zip(pop.nodes, pop.alive, strict=True)])
+    assert linked.any() and (~linked).any()
+    np.testing.assert_allclose(c[~linked], 1.0 + np.maximum(excess[~linked], 0.0), rtol=1e-12)
+    np.testing.assert_allclose(c[linked], excess[linked], rtol=1e-12, atol=1e-15)
 
 
 @pytest.mark.parametrize("name, volume", [("mbb", False), ("mbb", True), ("inverter", False)])
