@@ -157,8 +157,9 @@ class ContactHistory(NamedTuple):
     Attributes:
       force_normal, force_tangential: ``[n_steps, 2]`` force of the body on the reported
         objects (N): barrier (normal) and friction (tangential) parts, summed over pairs.
-      length: ``[n_steps]`` contact length on the reported objects (mm): boundary whose pair
-        pressure exceeds ``contact_pressure_rel * E``, projected on the object's tangent.
+      length: ``[n_steps]`` contact length on the reported objects (mm): boundary segments
+        whose pressure (their pairs' normal force over the segment's area) exceeds
+        ``contact_pressure_rel * E``, projected on the tangent of that force.
       area: ``[n_steps]`` that length times the out-of-plane thickness (mm^2).
       min_distance: ``[n_steps]`` smallest distance of any pair, walls included (mm).
       kappa: ``[n_steps]`` barrier stiffness used in each step (N/mm^5).

@@ -266,9 +266,8 @@ def test_grasp_run_through_the_cli_writes_plots_and_resumes_bit_identically(tmp_
 def test_polygon_object_pulls_like_the_disc_it_approximates():
     """The large rigid disc (f1) against a rigid 64-gon of its upper half, vertices at
     r (1 + (1 - cos(pi/64))/2) so that the facets straddle the circle (closed below the
-    symmetry plane): the reference finger's pull force agrees to 5 % in every pull step. (Its
-    contact area does not: polygon vertex pairs take pressure that the contact length does not
-    count, docs/scenes.md.)"""
+    symmetry plane): the reference finger's pull force agrees to 5 % in every pull step, and so
+    does its contact area integrated over the pull (the f1 objective; measured 0.2 %)."""
     config = small_config()
     disc = config.scenario[0]
     n, r = 64, 0.5 * disc.diameter
@@ -288,3 +287,6 @@ def test_polygon_object_pulls_like_the_disc_it_approximates():
     assert f_disc.min() > 0.1
     np.testing.assert_allclose(f_poly, f_disc, rtol=0.05)
     assert np.all(ev.extras["histories"]["p1"]["min_distance"][0] > 0)
+    a_disc, a_poly = ev.objectives[0]
+    assert a_disc < -300
+    assert a_poly == pytest.approx(a_disc, rel=0.02)

@@ -21,9 +21,6 @@ segment (batch with ``vmap``):
 * ``inside(p) -> bool``: whether a point lies inside the obstacle; ``probes`` ``[n, 2]``:
   points of the obstacle that must not lie in solid material at rest; ``crosses(pa, pb)``:
   whether the segment crosses the obstacle's outline (the start-configuration check);
-* ``length_share`` ``[n_pairs]``: the fraction of the segment each pair stands for when contact
-  length is measured (1 for the disc's one pair, 1/2 per end point; 0 for the polygon's
-  vertex pairs, which would count the same contact twice).
 
 ``mu`` is the Coulomb friction coefficient of the body against the obstacle; ``is_object``
 marks obstacles whose contact force and contact length are reported (the symmetry wall is not).
@@ -70,7 +67,6 @@ class Wall:
     mu: float = 0.0
     is_object: bool = False
     n_pairs = 2
-    length_share = (0.5, 0.5)
 
     def __post_init__(self):
         n = np.asarray(self.normal, dtype=float)
@@ -125,7 +121,6 @@ class Disc:
     mu: float = 0.0
     is_object: bool = True
     n_pairs = 1
-    length_share = (1.0,)
 
     def __post_init__(self):
         c = np.asarray(self.centre, dtype=float)
@@ -200,11 +195,6 @@ class Polygon:
     @property
     def n_pairs(self) -> int:
         return 3 * len(self.vertices)
-
-    @property
-    def length_share(self) -> tuple:
-        n = len(self.vertices)
-        return (0.5,) * (2 * n) + (0.0,) * n
 
     def _edges(self, dtype):
         v = jnp.asarray(self.vertices, dtype)

@@ -149,7 +149,6 @@ class ContactTerm:
     eps_v: float
     pair_mu: np.ndarray  # [K]
     pair_object: np.ndarray  # [K] bool: pair with a reported object
-    pair_share: np.ndarray  # [K] fraction of its segment a pair stands for in contact length
     contact_pressure: float  # MPa, from which a pair counts as in contact
 
     @classmethod
@@ -164,9 +163,8 @@ class ContactTerm:
         kappa_min = model.kappa_pressure * material.E / slope
         mu = np.concatenate([np.full(o.n_pairs, o.mu) for o in model.obstacles])
         obj = np.concatenate([np.full(o.n_pairs, o.is_object) for o in model.obstacles])
-        share = np.concatenate([np.asarray(o.length_share, float) for o in model.obstacles])
         return cls(mesh, model, xy[mesh.elements], float(material.thickness), dhat, kappa_min,
-                   model.eps_v_rel * h, mu, obj, share, model.contact_pressure_rel * material.E)
+                   model.eps_v_rel * h, mu, obj, model.contact_pressure_rel * material.E)
 
     @property
     def capacity(self) -> int:
@@ -397,21 +395,26 @@ class ContactTerm:
     def contact_length(self, u, c, lam, normal):
         """Length (mm) of body boundary in contact with the reported objects.
 
-        A pair is in contact where its pressure ``lam / (w thickness)`` exceeds
-        ``contact_pressure``; it contributes its share of its segment projected on the
-        obstacle's tangent, so a staircase boundary along a slope or an arc counts the length
-        of the surface it approximates, not the sum of its steps. With the pressure field
-        converging under refinement, so does this length (``docs/contact.md``).
+        A boundary segment is in contact where the normal force of all its pairs with the
+        reported objects, over the segment's area (rest length x thickness), exceeds
+        ``contact_pressure``; it then counts its length projected on the tangent of that force,
+        so a staircase boundary along a slope or an arc counts the length of the surface it
+        approximates, not the sum of its steps. With the pressure field converging under
+        refinement, so does this length (``docs/contact.md``). Per segment, not per pair:
+        against a polygon the segment's end-point pairs and the polygon's vertex pairs share
+        the segment's pressure, and neither family alone measures it.
         """
         ue, _ = self._per_segment(u, c)
         pa, pb = jax.vmap(self._endpoints)(ue, c["element"], c["local"])
-        tangent = jnp.stack([-normal[..., 1], normal[..., 0]], axis=-1)
-        proj = jnp.abs(jnp.sum(tangent * (pb - pa)[:, None, :], axis=-1))
-        area = self.pair_areas(c)
-        pressure = lam / jnp.where(area > 0, area, 1.0)
-        share = jnp.asarray(self.pair_share * self.pair_object, u.dtype)
-        on = (pressure > self.contact_pressure) & c["mask"][:, None]
-        return jnp.sum(jnp.where(on, share * proj, 0.0))
+        obj = jnp.asarray(self.pair_object)
+        force = jnp.sum(jnp.where(obj[None, :, None], lam[..., None] * normal, 0.0), axis=1)
+        magnitude = jnp.linalg.norm(force, axis=-1)
+        n = force / jnp.where(magnitude > 0, magnitude, 1.0)[:, None]
+        proj = jnp.abs(n[:, 0] * (pb - pa)[:, 1] - n[:, 1] * (pb - pa)[:, 0])
+        area = c["length"] * self.thickness
+        pressure = magnitude / jnp.where(area > 0, area, 1.0)
+        on = (pressure > self.contact_pressure) & c["mask"]
+        return jnp.sum(jnp.where(on, proj, 0.0))
 
 
 def _additive_ccd(dist, d0, lp, s, iterations):
