@@ -2,13 +2,14 @@
 
 For MBB half-beams with random pixel patterns (a fraction ``--void`` of the elements at
 ``E_min = 1e-9``, the rest solid) the compliance of our float64 solve, with 0, 1 and 2 steps of
-iterative refinement, is compared with an extended-precision reference: SuperLU's float64
-factors refined with residuals in NumPy's ``longdouble`` (80-bit on x86_64) until the
-correction stops changing the compliance. Printed per design: compliance error, relative
-residual ``||b - A u|| / ||b||`` and normwise backward error ``||b - A u|| / (|| |A| |u| ||
-+ ||b||)`` (what a backward-stable solver guarantees at about ``n eps``; with the assembled
-``|A|`` and with the element bound ``sum_e |K_e|`` that ``solve_spd``'s status uses), and
-the status.
+iterative refinement, is compared with an extended-precision reference: the stiffness
+assembled from the element matrices in NumPy's ``longdouble`` (80-bit on x86_64; a float64
+assembly alone moves these compliances by 1e-3), solved by SuperLU's float64 factors refined
+with ``longdouble`` residuals (to about 1e-7 in the compliance, printed). Printed per
+design: compliance error, relative residual ``||b - A u|| / ||b||``, normwise backward error
+``||b - A u|| / (|| |A| |u| || + ||b||)`` (what a backward-stable solver guarantees at about
+``n eps``) with the assembled ``|A|`` and with the element bound ``sum_e |K_e|`` that
+``solve_spd``'s status uses, and the status.
 
 Usage::
 
@@ -34,27 +35,36 @@ import fem_jax  # noqa: E402, F401
 from fem_jax import linear, problems, solvers  # noqa: E402
 
 
-def reduced_matrix(problem, rho):
-    """Free-DOF stiffness (CSC), load and the free DOFs of ``problem`` at densities ``rho``."""
+def reduced_matrix(problem, rho, dtype=np.float64):
+    """Free-DOF stiffness (CSC, entries summed in ``dtype``), load and the free DOFs of
+    ``problem`` at densities ``rho``."""
     mesh = problem.mesh
-    ke = np.asarray(linear.element_matrices(problem, jnp.asarray(rho)))
+    ke = np.asarray(linear.element_matrices(problem, jnp.asarray(rho))).astype(dtype)
     ed = mesh.element_dofs
-    k = sp.coo_matrix((ke.ravel(), (np.repeat(ed, 8, 1).ravel(), np.tile(ed, (1, 8)).ravel())),
-                      shape=(mesh.n_dofs, mesh.n_dofs)).tocsc() + sp.diags(problem.springs)
+    dense = np.zeros((mesh.n_dofs, mesh.n_dofs), dtype)
+    np.add.at(dense, (np.repeat(ed, 8, 1).ravel(), np.tile(ed, (1, 8)).ravel()), ke.ravel())
+    dense[np.diag_indices(mesh.n_dofs)] += np.asarray(problem.springs, dtype)
     free = np.nonzero(~problem.fixed)[0]
-    return k[free][:, free].tocsc(), problem.load[free], free
+    k = dense[np.ix_(free, free)]
+    return (sp.csc_matrix(k) if dtype == np.float64 else k), problem.load[free], free
 
 
-def reference_solution(k, f, steps: int = 8):
-    """Extended-precision solution of ``k u = f``: float64 LU, residuals in longdouble."""
-    lu = spl.splu(k, permc_spec="MMD_AT_PLUS_A")
-    kl = k.astype(np.longdouble)
+def reference_solution(k_long, f, steps: int = 10):
+    """Extended-precision solution of ``k_long u = f`` (``k_long`` dense, assembled in
+    longdouble; scipy's sparse products would round it to float64): float64 LU of its rounded
+    copy, refined ``steps`` times with longdouble residuals. The residual reaches longdouble's
+    own floor (about 1e-7 relative on these systems) within 2 steps; returns ``u`` and the
+    spread of the compliance over the last 5 steps (relative), its uncertainty."""
+    assert np.finfo(np.longdouble).eps < 1e-18, "needs an extended longdouble (x86_64)"
+    lu = spl.splu(sp.csc_matrix(k_long.astype(np.float64)), permc_spec="MMD_AT_PLUS_A")
     fl = f.astype(np.longdouble)
     u = lu.solve(f).astype(np.longdouble)
+    history = []
     for _ in range(steps):
-        r = fl - kl @ u
-        u = u + lu.solve(np.asarray(r, np.float64)).astype(np.longdouble)
-    return u, float(np.linalg.norm(np.asarray(fl - kl @ u, np.float64)) / np.linalg.norm(f))
+        u = u + lu.solve(np.asarray(fl - k_long @ u, np.float64)).astype(np.longdouble)
+        history.append(fl @ u)
+    last = np.asarray(history[-5:], np.float64)
+    return u, float(np.ptp(last) / abs(last.mean()))
 
 
 def measures(k, f, u):
@@ -87,7 +97,8 @@ def main(argv=None):
         for d in range(args.designs):
             rho = np.where(rng.random(problem.mesh.shape) < args.void, 0.0, 1.0)
             k, f, free = reduced_matrix(problem, rho)
-            u_ref, ref_res = reference_solution(k, f)
+            u_ref, spread = reference_solution(reduced_matrix(problem, rho, np.longdouble)[0],
+                                               f)
             c_ref = float(np.asarray(f, np.longdouble) @ u_ref)
             for r, solve in solves.items():
                 u, status = solve(jnp.asarray(rho))
@@ -98,8 +109,8 @@ def main(argv=None):
                 err = abs(float(f @ uf) - c_ref) / abs(c_ref)
                 print(f"{size:>7} {d:6d} {r:6d} {err:14.2e} {res:12.2e} {bwd:12.2e} "
                       f"{ours:12.2e} {int(status):6d}")
-            print(f"{size:>7} {d:6d}    ref {'':14} {ref_res:12.2e}  (longdouble residual; "
-                  f"C = {c_ref:.4e})", flush=True)
+            print(f"{size:>7} {d:6d}    ref  C = {c_ref:.6e} (uncertainty {spread:.1e})",
+                  flush=True)
 
 
 if __name__ == "__main__":

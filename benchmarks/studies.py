@@ -8,7 +8,9 @@
 
 ``runs`` launches the eight runs (one 4-objective, four 1-objective, three 2-objective pairing
 f4 with f1, f2, f3) as ordinary ``pdns_jax.run`` run folders under ``runs/study_<scale>/``, from
-``configs/grasp_*.toml``; a finished run is skipped, an interrupted one resumed. ``sets``
+``configs/grasp_*.toml``; a finished run is skipped, an interrupted one resumed. Every run
+evolves in the 4-objective run's design region: runs without the large disc keep clear of it
+(``grasp.keep_out``), so that no design starts inside an object it was not trained on. ``sets``
 extracts the thirteen design sets (:func:`pdns_jax.studies.extract_design_sets`), ``grid``
 evaluates them on the four scenarios with the object moved along x and draws the 4x4 figure,
 ``unseen`` evaluates every design of the sets on the concave column and the coral and keeps
@@ -37,6 +39,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 RUNS = ("4obj", "1obj_f1", "1obj_f2", "1obj_f3", "1obj_f4", "2obj_f4_f1", "2obj_f4_f2",
         "2obj_f4_f3")
+# The large disc of f1 and f2 (x, y, diameter); it covers the small disc and the pin, so a
+# region clear of it is the 4-objective run's region.
+_LARGE_DISC = [[28.0, -18.0, 35.0]]
 _SMALL_STEPS = {"f1": (4, 4), "f2": (4, 4), "f3": (4, 6), "f4": (4, 6)}
 SCALES = {
     "paper": {"overrides": [], "steps": None,
@@ -57,8 +62,10 @@ def run_overrides(name: str, scale: str) -> list[str]:
     """``--set`` arguments of run ``name`` at ``scale``."""
     s = SCALES[scale]
     sets = list(s["overrides"])
+    objectives = name.split("_")[1:] or ["f1", "f2", "f3", "f4"]
+    if not {"f1", "f2"} & set(objectives):
+        sets.append(f"grasp.keep_out={_LARGE_DISC}")  # one design region for every run
     if s["steps"]:
-        objectives = name.split("_")[1:] or ["f1", "f2", "f3", "f4"]
         for f in objectives:
             close, pull = s["steps"][f]
             sets += [f"scenario.{f}.close_steps={close}", f"scenario.{f}.pull_steps={pull}"]
@@ -92,13 +99,17 @@ def _launch(name: str, scale: str, generations: int | None) -> tuple[str, int, f
 
 
 def launch_runs(scale: str, jobs: int, generations: int | None = None) -> None:
-    """Run (or resume) the eight runs, ``jobs`` at a time; stop with the first failure. With
-    ``generations``, finished runs with fewer generations are extended to that budget."""
+    """Run (or resume) the eight runs, ``jobs`` at a time, and exit with an error naming the
+    runs that failed. With ``generations``, finished runs with fewer generations are extended
+    to that budget."""
+    failed = []
     with ThreadPoolExecutor(jobs) as pool:
         for name, rc, seconds in pool.map(lambda n: _launch(n, scale, generations), RUNS):
             print(f"{name:12s} exit {rc}  {seconds / 60:5.1f} min", flush=True)
             if rc != 0:
-                raise SystemExit(f"run {name} failed: see {study_dir(scale) / name}.log")
+                failed.append(f"{name} (exit {rc}, see {study_dir(scale) / name}.log)")
+    if failed:
+        raise SystemExit("failed runs: " + ", ".join(failed))
 
 
 def _offsets(scale: str) -> list[float]:
@@ -137,7 +148,7 @@ def _reference_finger_set(run_4obj: Path) -> dict:
     finger = reference_finger(make_task(studies.run_config(run_4obj)))
     return {"run": "reference", "label": "reference finger", "rows": [0],
             "nodes": np.asarray(finger.nodes), "alive": np.asarray(finger.alive),
-            "objectives": np.zeros((1, 4))}
+            "objectives": np.full((1, 4), np.nan)}  # not from a run
 
 
 def _densities(scale: str, sets: dict) -> dict:

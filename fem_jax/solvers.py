@@ -212,7 +212,7 @@ def solve_spd(
     rhs,
     spring_diag=None,
     *,
-    refine: int = 0,
+    refine: int = 1,
     rtol: float = 1e-10,
     pivot_tol: float = 1e-14,
 ):
@@ -224,9 +224,9 @@ def solve_spd(
       fixed_dofs: bool ``[n_dofs]``, Dirichlet DOFs.
       rhs: float64 ``[n_dofs]``: loads on free DOFs, prescribed values on fixed DOFs.
       spring_diag: float64 ``[n_dofs]`` grounded spring stiffnesses, or ``None``.
-      refine: steps of iterative refinement with the same factors (static). 0 by default:
-        with residuals in float64 a step makes the compliance of void-heavy designs less
-        accurate, not more (``benchmarks/solver_accuracy.py``).
+      refine: steps of iterative refinement with the same factors (static). One step (the
+        default) makes the compliance of void-heavy designs 14-230x more accurate; a second
+        step gains nothing (``benchmarks/solver_accuracy.py``).
       rtol: normwise backward error above which ``status = INACCURATE``.
       pivot_tol: a pivot below ``pivot_tol`` times its diagonal entry means not positive definite.
 
@@ -306,8 +306,9 @@ def backward_error(mesh: StructuredMesh, element_matrices, fixed_dofs, rhs, u,
                    spring_diag=None):
     """Normwise backward error of a solution ``u`` of the system of :func:`solve_spd` (same
     arguments): ``||b - A u|| / (|| |A| |u| || + ||b||)`` on the eliminated system ``A u = b``,
-    the smallest relative change of ``A`` and ``b`` of which ``u`` is the exact solution (up to
-    the bound ``|A| <= sum_e |K_e|``). About 1e-16 for a backward-stable float64 solve."""
+    a componentwise-weighted measure of how far ``A`` and ``b`` must change for ``u`` to be an
+    exact solution (``|A|`` bounded by ``sum_e |K_e|``, so it reads up to 2x low). About 1e-16
+    for a backward-stable float64 solve."""
     ke = jnp.asarray(element_matrices)
     free = 1.0 - jnp.asarray(fixed_dofs).astype(ke.dtype)
     springs = jnp.zeros(mesh.n_dofs, ke.dtype) if spring_diag is None else jnp.asarray(

@@ -57,13 +57,13 @@ def elites(objectives: np.ndarray, k: int) -> list[np.ndarray]:
 
 
 def pca(objectives: np.ndarray) -> dict:
-    """PCA of standardised ``objectives [F, m]``: ``explained [m]`` variance ratios (sorted),
-    ``components [m, m]`` (rows), ``mean``, ``scale`` (the transform: ``(f - mean) / scale @
-    components.T``)."""
+    """PCA of standardised ``objectives [F, m]``: ``explained [min(F, m)]`` variance ratios
+    (sorted), ``components`` (rows), ``mean``, ``scale`` (the transform: ``(f - mean) / scale
+    @ components.T``). An objective constant up to round-off is only centred."""
     f = np.asarray(objectives, float)
     mean = f.mean(0)
     std = f.std(0)
-    scale = np.where(std > 0, std, 1.0)
+    scale = np.where(std > 1e-12 * np.maximum(np.abs(f).max(0), 1e-300), std, 1.0)
     z = (f - mean) / scale
     _, s, vt = np.linalg.svd(z, full_matrices=False)
     var = s ** 2

@@ -19,9 +19,10 @@ class ConfigError(ValueError):
     """A configuration problem, with a one-line message naming the key."""
 
 
-def _field(default, *, lo=None, hi=None, lo_open=False, choices=None, points=False, doc=""):
+def _field(default, *, lo=None, hi=None, lo_open=False, choices=None, points=0, doc=""):
     """A config key: its default, bounds (``lo``, exclusive if ``lo_open``; ``hi``) or choices;
-    ``points``: a list of ``[x, y]`` number pairs instead of a list of strings."""
+    ``points = n``: a list of number lists of length n (``[x, y]`` pairs, ``[x, y, d]``
+    triples) instead of a list of strings."""
     meta = {"lo": lo, "hi": hi, "lo_open": lo_open, "choices": choices, "points": points,
             "doc": doc}
     if isinstance(default, list):
@@ -97,6 +98,10 @@ class GraspConfig:
                              doc="barrier reach relative to the element size")
     soft_radial: int = _field(16, lo=2, doc="soft objects: elements across the radius")
     newton_rtol: float = _field(1e-8, lo=0.0, lo_open=True, doc="Newton relative tolerance")
+    keep_out: list = _field([], points=3, doc="extra discs [[x, y, diameter], ...] (mm) that "
+                            "the admissible region excludes (grown by clearance), e.g. the "
+                            "objects of scenarios a run does not simulate, so that runs on "
+                            "different scenarios evolve in one design region")
 
 
 @dataclasses.dataclass
@@ -108,7 +113,7 @@ class ScenarioConfig:
     object_x: float = _field(28.0, doc="object centre (mm)")
     object_y: float = _field(-18.0)
     diameter: float = _field(35.0, lo=0.0, lo_open=True, doc="disc: diameter (mm)")
-    vertices: list = _field([], points=True, doc="polygon (rigid): outline [[x, y], ...] (mm) "
+    vertices: list = _field([], points=2, doc="polygon (rigid): outline [[x, y], ...] (mm) "
                             "relative to (object_x, object_y), without repeating the first")
     soft: bool = _field(False, doc="deformable object (true) or rigid")
     object_E: float = _field(0.5, lo=0.0, lo_open=True, doc="soft object's Young's modulus (MPa)")
@@ -219,10 +224,14 @@ def _check_value(where: str, field: dataclasses.Field, value: Any, hint) -> Any:
         def number(x):
             return isinstance(x, (int, float)) and not isinstance(x, bool)
 
+        n = meta["points"]
         if not isinstance(value, list) or not all(
-                isinstance(p, list) and len(p) == 2 and all(map(number, p)) for p in value):
-            raise ConfigError(f"{where}: must be a list of [x, y] number pairs, got {value!r}")
-        value = [[float(x), float(y)] for x, y in value]
+                isinstance(p, list) and len(p) == n and all(map(number, p)) for p in value):
+            form = "[x, y] number pairs" if n == 2 else "[x, y, diameter] number triples"
+            raise ConfigError(f"{where}: must be a list of {form}, got {value!r}")
+        value = [[float(x) for x in p] for p in value]
+        if n == 3 and any(p[2] <= 0 for p in value):
+            raise ConfigError(f"{where}: every diameter must be > 0, got {value!r}")
     elif hint is list:
         if not isinstance(value, list) or not all(isinstance(x, str) for x in value):
             raise ConfigError(f"{where}: must be a list of strings, got {value!r}")

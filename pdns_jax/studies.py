@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import tomllib
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -29,7 +30,7 @@ from fem_jax.materials import Material
 from fem_jax.newton import NewtonStatus
 from pdns_jax import config as config_lib
 from pdns_jax.analyse import elites, feasible_population, nondominated
-from pdns_jax.results import load
+from pdns_jax.results import load, load_attrs
 from pdns_jax.tasks import make_task
 from pdns_jax.tasks.grasp import build_scenario
 
@@ -38,8 +39,9 @@ INTERSECTING = int(NewtonStatus.START_INTERSECTING)
 
 def run_config(run_dir) -> config_lib.Config:
     """The configuration stored in a run folder's results."""
-    res_attrs = load(run_dir)["attrs"]
-    return config_lib.from_dict(tomllib.loads(str(res_attrs["config"])))
+    path = Path(run_dir)
+    attrs = load_attrs(path / "results.h5" if path.is_dir() else path)
+    return config_lib.from_dict(tomllib.loads(str(attrs["config"])))
 
 
 def _last_feasible(run_dir):
@@ -253,8 +255,8 @@ def plot_grid(result: dict, path, objectives=("f1", "f2", "f3", "f4")) -> None:
             ax = axes[r, c]
             if test == objective:
                 ax.set_facecolor("0.93")
-            lines = [(n, ls, c) for n, ls, c in (("4obj_random", "-", "0.55"),
-                                                  ("reference_finger", "-.", "k")) if n in sets]
+            lines = [line for line in (("4obj_random", "-", "0.55"),
+                                       ("reference_finger", "-.", "k")) if line[0] in sets]
             lines += _columns(sets, objective)
             for name, ls, color in lines:
                 v = np.asarray(sets[name]["values"], float)[:, r, :]
@@ -277,19 +279,25 @@ def plot_grid(result: dict, path, objectives=("f1", "f2", "f3", "f4")) -> None:
 
 def best_per_run(result: dict) -> dict:
     """Per run and test object, the design with the best position-invariant score (mean
-    objective over the offsets) among that run's sets: ``{run: {test: {"set", "index",
-    "score", "values"}}}``."""
+    objective over the offsets, intersecting starts scoring 0) among that run's sets:
+    ``{run: {test: {"set", "index", "score", "values", "intersecting"}}}``, ``intersecting``
+    the number of offsets at which that design started inside the object. The pick is made on
+    the test results themselves, as the paper's "best-performing individual within each set"."""
     out = {}
     for name, s in result["sets"].items():
-        run = s["run"]
         v = np.asarray(s["values"], float)  # [n, S, P]
+        if v.size == 0:
+            continue
+        st = np.asarray(s["status"])
         score = v.mean(2)
         for t, test in enumerate(result["scenarios"]):
             i = int(np.argmin(score[:, t]))
-            cur = out.setdefault(run, {}).get(test)
+            cur = out.setdefault(s["run"], {}).get(test)
             if cur is None or score[i, t] < cur["score"]:
-                out[run][test] = {"set": name, "index": i, "score": float(score[i, t]),
-                                  "values": v[i, t].tolist()}
+                out[s["run"]][test] = {
+                    "set": name, "index": i, "score": float(score[i, t]),
+                    "values": v[i, t].tolist(),
+                    "intersecting": int((st[i, t] == INTERSECTING).sum())}
     return out
 
 

@@ -62,7 +62,10 @@ def test_front_size_pca_and_correlations_match_the_construction(synthetic_run):
     assert a["population_size"] == len(f) and a["feasible"] == (constraints <= 0).sum()
     # The front lies on a plane: two components explain all of its variance.
     assert a["pc12"] == pytest.approx(1.0, abs=1e-12)
-    assert 0.5 <= a["pc1"] < 1.0
+    # Standardised, the front is (z1, -z1, z3, -z3): PC1 explains (1 + |r(z1, z3)|) / 2.
+    t = f[is_front][:, 0]
+    s = f[is_front][:, 2]
+    assert a["pc1"] == pytest.approx(0.5 * (1 + abs(np.corrcoef(t, s)[0, 1])), rel=1e-9)
     assert sum(a["explained_variance"]) == pytest.approx(1.0)
     # Correlations against NumPy's on the same rows.
     ok = constraints <= 0

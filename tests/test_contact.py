@@ -77,11 +77,14 @@ def test_start_statuses_and_near_contact_start():
 
 
 @pytest.mark.parametrize("case", ["disc touching", "disc embedded", "triangle embedded",
-                                  "sliver through", "displaced into slab", "clear"])
+                                  "sliver through", "displaced into slab", "edge on the boundary",
+                                  "clear", "clear, edges in line with the boundary"])
 def test_start_check_catches_every_intersection(case):
     """Intersections without a boundary node inside the obstacle: an obstacle embedded in
     solid material, a sliver crossing the body between its nodes, a start displacement ``u0``
-    that puts the body into a slab. A clear start passes."""
+    that puts the body into a slab, a polygon edge lying on the body's boundary. Clear starts
+    pass, also a polygon whose edges lie on the lines of the body's boundary segments but away
+    from them (collinear is not crossing)."""
     mesh = StructuredMesh(8, 3, 8.0, 3.0)
     u0 = np.zeros(mesh.n_dofs)
     obstacle = {
@@ -92,15 +95,20 @@ def test_start_check_catches_every_intersection(case):
                                             [-1.0, 0.45]])),
         "displaced into slab": Polygon(np.array([[-1.0, -2.0], [9.0, -2.0], [9.0, -0.5],
                                                  [-1.0, -0.5]])),
+        "edge on the boundary": Polygon(np.array([[2.0, 3.0], [5.0, 3.0], [5.0, 5.0],
+                                                  [2.0, 5.0]])),
         "clear": Polygon(np.array([[-1.0, -2.0], [9.0, -2.0], [9.0, -0.5], [-1.0, -0.5]])),
+        "clear, edges in line with the boundary": Polygon(np.array([[10.0, 0.0], [12.0, 0.0],
+                                                                    [12.0, 3.0], [10.0, 3.0]])),
     }[case]
     if case == "displaced into slab":
         u0[1::2] = -1.0
     layer = ContactLayer.create(mesh, ContactModel((obstacle,)), MAT)
     _, _, ok, start = jax.jit(layer.init_data, static_argnums=2)(
         jnp.ones(mesh.shape), jnp.asarray(u0), jnp.float64)
-    assert bool(ok) == (case == "clear"), case
-    assert (float(start[3]) > 0) == (case == "clear")
+    clear = case.startswith("clear")
+    assert bool(ok) == clear, case
+    assert (float(start[3]) > 0) == clear
 
 
 def test_pin_centred_on_an_unused_slot_stays_finite():

@@ -167,6 +167,10 @@ def test_failed_simulation_gets_its_status_and_the_worst_treatment(task):
      "only a polygon object has vertices"),
     ({"scenario": [{"name": "f1", "object": "polygon", "vertices": [[0, 0], [4, "a"]]}]},
      "must be a list of [x, y] number pairs"),
+    ({"grasp": {"keep_out": [[28.0, -18.0]]}},
+     "grasp.keep_out: must be a list of [x, y, diameter] number triples"),
+    ({"grasp": {"keep_out": [[28.0, -18.0, 0.0]]}}, "every diameter must be > 0"),
+    ({"grasp": {"keep_out": [[0.0, 8.0, 3.0]]}}, "boundary node fixed"),
 ])
 def test_bad_scenes_are_one_clear_line(sections, message):
     with pytest.raises(ConfigError, match=None) as err:
@@ -175,6 +179,19 @@ def test_bad_scenes_are_one_clear_line(sections, message):
             data[k] = v if k == "scenario" else dict(data.get(k, {}), **v)
         make_task(config_lib.from_dict(data))
     assert message in str(err.value) and "\n" not in str(err.value), str(err.value)
+
+
+def test_keep_out_discs_leave_the_region_like_objects():
+    """A run on the pin alone that keeps out of the large disc evolves in the same region as
+    the run on all four objects."""
+    full = make_task(small_config())
+    pin = small_config()
+    pin.scenario = [s for s in pin.scenario if s.name == "f4"]
+    alone = make_task(pin)
+    pin.grasp.keep_out = [[28.0, -18.0, 35.0]]
+    kept = make_task(pin)
+    assert alone.region.area > full.region.area + 100
+    assert kept.region.symmetric_difference(full.region).area < 1e-9
 
 
 def test_scenario_override_from_the_command_line(tmp_path):

@@ -131,6 +131,9 @@ def test_status_tells_good_solves_from_bad_ones(void):
         assert np.linalg.norm(r) / np.linalg.norm(rhs) > 1e-11
     wrong = np.asarray(u) * (1 + 1e-8 * np.random.default_rng(0).standard_normal(mesh.n_dofs))
     assert float(backward_error(mesh, ke, fixed, rhs, wrong)) > 1e-10
+    # The status is that test: with a threshold below round-off every solve is INACCURATE.
+    _, strict = solve_spd(mesh, ke, fixed, rhs, rtol=1e-18)
+    assert int(strict) == SolveStatus.INACCURATE
 
 
 def test_floating_structure_returns_status_and_zero_gradient():

@@ -127,7 +127,7 @@ def test_grid_summary_best_per_run_and_figures(tmp_path):
     best = studies.best_per_run(result)
     assert sorted(best) == ["1obj_f1", "2obj_f4_f1", "4obj"]
     assert best["4obj"]["f1"] == {"set": "4obj_elites_f1", "index": 1, "score": -6.0,
-                                  "values": [-5.0, -6.0, -7.0]}
+                                  "values": [-5.0, -6.0, -7.0], "intersecting": 0}
     studies.plot_grid(result, tmp_path / "grid.png")
     studies.plot_unseen_scores(best, tmp_path / "bars.png")
     config = config_lib.load(ROOT / "configs" / "grasp_small.toml")

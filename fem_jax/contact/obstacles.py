@@ -242,16 +242,27 @@ class Polygon:
         return self.vertices
 
     def crosses(self, pa, pb):
-        """Whether segment ``[pa, pb]`` touches or crosses any polygon edge."""
+        """Whether segment ``[pa, pb]`` touches or crosses any polygon edge (a proper crossing,
+        or an end point of one segment lying on the other; collinear segments only where
+        they overlap)."""
         a, b = self._edges(pa.dtype)
 
         def orient(p, q, r):
             return (q[..., 0] - p[..., 0]) * (r[..., 1] - p[..., 1]) - (
                 q[..., 1] - p[..., 1]) * (r[..., 0] - p[..., 0])
 
+        def within(p, q, r):  # r, collinear with [p, q], lies in its bounding box
+            return ((jnp.minimum(p[..., 0], q[..., 0]) <= r[..., 0])
+                    & (r[..., 0] <= jnp.maximum(p[..., 0], q[..., 0]))
+                    & (jnp.minimum(p[..., 1], q[..., 1]) <= r[..., 1])
+                    & (r[..., 1] <= jnp.maximum(p[..., 1], q[..., 1])))
+
         o1, o2 = orient(pa, pb, a), orient(pa, pb, b)
         o3, o4 = orient(a, b, pa), orient(a, b, pb)
-        return jnp.any((o1 * o2 <= 0) & (o3 * o4 <= 0))
+        proper = (o1 * o2 < 0) & (o3 * o4 < 0)
+        touch = (((o1 == 0) & within(pa, pb, a)) | ((o2 == 0) & within(pa, pb, b))
+                 | ((o3 == 0) & within(a, b, pa)) | ((o4 == 0) & within(a, b, pb)))
+        return jnp.any(proper | touch)
 
     def inside(self, p):
         """Even-odd rule (a point on the outline counts as inside)."""

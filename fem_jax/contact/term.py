@@ -280,14 +280,8 @@ class ContactTerm:
         return (jnp.concatenate([p[0] for p in parts]), jnp.concatenate([p[1] for p in parts]))
 
     def normal_forces(self, u, c):
-        """Normal force magnitude of every pair at ``u`` (N), ``[cap, K]``; divide by
-        :meth:`pair_areas` for the contact pressure."""
+        """Normal force magnitude of every pair at ``u`` (N), ``[cap, K]``."""
         return self._pair_state(u, c)[1]
-
-    def pair_areas(self, c):
-        """Quadrature weight x thickness of every pair (mm^2), ``[cap, K]``."""
-        return jax.vmap(lambda length: self._concat("weights", length))(c["length"]) * (
-            self.thickness)
 
     def lagged_friction(self, u, c):
         """Friction state frozen at ``u``: ``(lam [cap, K], beta [cap, K], tangent [cap, K,
@@ -408,8 +402,10 @@ class ContactTerm:
         pa, pb = jax.vmap(self._endpoints)(ue, c["element"], c["local"])
         obj = jnp.asarray(self.pair_object)
         force = jnp.sum(jnp.where(obj[None, :, None], lam[..., None] * normal, 0.0), axis=1)
-        magnitude = jnp.linalg.norm(force, axis=-1)
-        n = force / jnp.where(magnitude > 0, magnitude, 1.0)[:, None]
+        squared = jnp.sum(force * force, axis=-1)
+        touched = squared > 0
+        magnitude = jnp.where(touched, jnp.sqrt(jnp.where(touched, squared, 1.0)), 0.0)
+        n = force / jnp.where(touched, magnitude, 1.0)[:, None]
         proj = jnp.abs(n[:, 0] * (pb - pa)[:, 1] - n[:, 1] * (pb - pa)[:, 0])
         area = c["length"] * self.thickness
         pressure = magnitude / jnp.where(area > 0, area, 1.0)

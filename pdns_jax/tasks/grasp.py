@@ -96,13 +96,15 @@ def polygon_outline(spec) -> np.ndarray:
 
 
 def admissible_region(setup, scenarios, mesh: StructuredMesh):
-    """The mesh-rounded admissible region (see the module docstring) as Shapely geometry."""
+    """The mesh-rounded admissible region (see the module docstring) as Shapely geometry; the
+    discs of ``setup.keep_out`` are excluded like objects."""
     from pdns_jax.geometry import rectangle_minus_discs
 
     bounds = (setup.x0, setup.x0 + setup.width, setup.y0 + setup.clearance,
               setup.y0 + setup.height)
     objects = [s for s in scenarios if s.contact]
     discs = [(s.object_x, s.object_y, 0.5 * s.diameter) for s in objects if s.object == "disc"]
+    discs += [(x, y, 0.5 * d) for x, y, d in setup.keep_out]
     region = rectangle_minus_discs(bounds, discs, clearance=setup.clearance)
     for s in objects:
         if s.object == "polygon":
