@@ -206,11 +206,14 @@ def unseen_objects(scale: str) -> dict:
     result = studies.evaluate_sets(config, sets, _densities(scale, sets), specs,
                                    _offsets(scale), progress=_progress(time.perf_counter()))
     result["best"] = studies.best_per_run(result)
+    result["summary"] = {name: studies.summarise(s["values"], s["status"])
+                         for name, s in result["sets"].items()}
     (d / "unseen.json").write_text(json.dumps(result), encoding="utf-8")
     studies.plot_unseen_scores(result["best"], d / "unseen_scores.png")
     for run, tests in result["best"].items():
-        print(f"{run:12s} " + "  ".join(f"{t}: {b['score']:+8.3g} ({b['set']})"
-                                       for t, b in tests.items()))
+        print(f"{run:12s} " + "  ".join(
+            f"{t}: {b['score']:+8.3g} ({b['set']}, {b['intersecting']} offsets intersecting)"
+            for t, b in tests.items()))
     return result
 
 

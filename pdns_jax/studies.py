@@ -239,7 +239,8 @@ def plot_grid(result: dict, path, objectives=("f1", "f2", "f3", "f4")) -> None:
     standard deviation (shaded) of each design set against the object's offset; the random
     4-objective front sample in grey and, when present, the ``reference_finger`` set in black
     (dash-dotted) in every panel; solid / dashed / dotted: 4- / 2- / 1-objective sets; diagonal
-    panels shaded."""
+    panels shaded; an x marks an offset at which some designs of the set start inside the
+    moved object (scored 0)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -260,9 +261,11 @@ def plot_grid(result: dict, path, objectives=("f1", "f2", "f3", "f4")) -> None:
             lines += _columns(sets, objective)
             for name, ls, color in lines:
                 v = np.asarray(sets[name]["values"], float)[:, r, :]
+                hit = (np.asarray(sets[name]["status"])[:, r, :] == INTERSECTING).any(0)
                 mean, std = v.mean(0), v.std(0)
                 label = name.replace("_", " ")
                 ax.plot(x, mean, ls=ls, color=color, marker=".", label=label)
+                ax.plot(x[hit], mean[hit], ls="none", marker="x", ms=7, color=color)
                 ax.fill_between(x, mean - std, mean + std, color=color, alpha=0.15, lw=0)
             if r == 0:
                 ax.set_title(f"trained on {objective}")
@@ -271,7 +274,8 @@ def plot_grid(result: dict, path, objectives=("f1", "f2", "f3", "f4")) -> None:
             if r == len(tests) - 1:
                 ax.set_xlabel("object offset along x (mm)")
             ax.legend(fontsize=6, loc="best")
-    fig.suptitle("robustness to object position (more negative is better)", y=1.0)
+    fig.suptitle("robustness to object position (more negative is better; x: some designs of "
+                 "the set start inside the moved object and score 0)", y=1.0)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
