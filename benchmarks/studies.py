@@ -18,9 +18,11 @@ the best of each run. Each step writes into ``runs/study_<scale>/`` and reuses w
 step wrote; ``runs --generations G`` extends finished runs to G generations (a resume).
 
 ``--scale paper`` is the paper's set-up (N = 300, 200 generations, 0.5 mm mesh, 10 + 10..18
-steps, sets of 30 / 8 / 20 / 1 designs): weeks on a 2-core CPU, meant for a GPU. ``--scale
-small`` runs on a 2-core CPU in about an hour: the 1 mm mesh and step counts of
-``configs/grasp_small.toml``, N = 16 for 8 generations, sets of 6 / 2 / 4 / 1 designs.
+steps, sets of 30 / 8 / 20 / 1 designs, 9 offsets): weeks on a 2-core CPU, meant for a GPU.
+``--scale small`` is the 1 mm mesh and step counts of ``configs/grasp_small.toml``, N = 16 for
+8 generations, sets of 6 / 2 / 4 / 1 designs, 5 offsets: on a 2-core CPU about 40 min for the
+runs (two at a time), 30 min for the grid and 11 min for the unseen objects
+(``docs/studies.md``).
 """
 
 from __future__ import annotations

@@ -182,10 +182,10 @@ def newton_solve(potential, mesh, linear_solve, data, u0, fixed, u_target,
         return (jnp.linalg.norm(jnp.where(free, g, 0.0)),
                 jnp.linalg.norm(jnp.where(fixed, g, 0.0)))
 
-    def converged(u, g):
+    def converged(u, g, slack=1.0):
         gf, gd = residual_norms(g)
         reached = jnp.all(jnp.where(fixed, u == u_target, True))
-        return reached & (gf <= config.rtol * (gd + force_scale) + config.atol)
+        return reached & (gf <= slack * (config.rtol * (gd + force_scale) + config.atol))
 
     def energy(u):
         return potential.energy(u, data)
@@ -288,9 +288,13 @@ def newton_solve(potential, mesh, linear_solve, data, u0, fixed, u_target,
         # Stationary to round-off: no step decreases E and the Newton decrement -g.d / 2 is
         # below the round-off of the energies this solve went through (a body unloaded during
         # the solve, where the force-relative tolerance asks for a gradient under the noise).
+        # Or no step decreases E with the gradient within 10x the tolerance: the round-off
+        # floor of the gradient itself (a body translated without load, where E is 0 up to
+        # round-off and the floor of |g| sits at atol on some CPUs).
         e_scale = jnp.maximum(jnp.abs(s.e), jnp.abs(e_start))
         stationary = (lin_ok & ~step_ok & ~predictor
-                      & (-jnp.dot(g_free, d) <= 1e2 * eps * e_scale + jnp.finfo(dtype).tiny))
+                      & ((-jnp.dot(g_free, d) <= 1e2 * eps * e_scale + jnp.finfo(dtype).tiny)
+                         | converged(s.u, s.g, slack=10.0)))
         conv = conv | stationary
         status = jnp.where(conv, NewtonStatus.CONVERGED, status).astype(jnp.int32)
         return _State(
