@@ -11,7 +11,8 @@ design: compliance error, relative residual ``||b - A u|| / ||b||``, normwise ba
 ``n eps``) with the assembled ``|A|`` and with the element bound ``sum_e |K_e|`` that
 ``solve_spd``'s status uses, and the status.
 
-Usage::
+The references are assembled densely (scipy's sparse products have no longdouble path): about
+2.5 GB of memory at 120x40, which bounds the sizes this runs at. Usage::
 
     PYTHONPATH=. python benchmarks/solver_accuracy.py --sizes 60x20,120x40 --designs 5
 """
