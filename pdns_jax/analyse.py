@@ -23,7 +23,6 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -40,12 +39,15 @@ def feasible_population(record: dict) -> np.ndarray:
 
 
 def nondominated(objectives: np.ndarray) -> np.ndarray:
-    """``[N]`` bool: rows of ``objectives [N, m]`` (minimised) that no other row dominates;
-    equal rows do not dominate each other."""
+    """``[N]`` bool: finite rows of ``objectives [N, m]`` (minimised) that no other row
+    dominates; equal rows do not dominate each other (:func:`pdns_jax.metrics.nondominated_mask`
+    on the host)."""
+    from pdns_jax.metrics import nondominated_mask
+
     f = np.asarray(objectives, float)
-    le = (f[:, None, :] <= f[None, :, :]).all(-1)
-    lt = (f[:, None, :] < f[None, :, :]).any(-1)
-    return ~(le & lt).any(0)
+    if f.shape[0] == 0:
+        return np.zeros(0, bool)
+    return np.asarray(nondominated_mask(f))
 
 
 def elites(objectives: np.ndarray, k: int) -> list[np.ndarray]:
@@ -233,7 +235,7 @@ def write_analysis(run_dir, *, k: int = 8, plots: bool = True) -> dict:
     res = load(run_dir)
     if not res["generations"]:
         raise ValueError(f"{run_dir}: no generation logged yet")
-    config = config_lib.from_dict(tomllib.loads(str(res["attrs"]["config"])))
+    config = config_lib.from_results_attrs(res["attrs"])
     from pdns_jax.tasks import make_task
 
     task = make_task(config)

@@ -367,6 +367,11 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     return keys, value
 
 
+def from_results_attrs(attrs: dict) -> Config:
+    """The configuration a results file stores (its ``config`` attribute, TOML)."""
+    return from_dict(tomllib.loads(str(attrs["config"])))
+
+
 def load(path, overrides=()) -> Config:
     """Read, override and validate a TOML configuration file."""
     path = Path(path)

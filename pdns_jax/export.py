@@ -23,7 +23,6 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -101,7 +100,7 @@ def export_design(run_dir, design: int, out, *, thickness: float | None = None) 
     n_front = front["nodes"].shape[0]
     if not 0 <= design < n_front:
         raise ExportError(f"--design {design}: the front holds designs 0 .. {n_front - 1}")
-    config = config_lib.from_dict(tomllib.loads(str(res["attrs"]["config"])))
+    config = config_lib.from_results_attrs(res["attrs"])
     task = make_task(config)
     if thickness is None:
         thickness = (config.grasp.thickness if config.task.name == "grasp"

@@ -136,7 +136,6 @@ def plot_run(run_dir, *, gallery_size: int = 6, seed: int = 0, frames: bool = Tr
     a random sample of the others as topology phenotypes; for the grasp task and ``frames``,
     ``frames_best_<objective>.png``: that design's simulations in every scenario.
     """
-    import tomllib
     from pathlib import Path
 
     from pdns_jax import config as config_lib
@@ -149,7 +148,7 @@ def plot_run(run_dir, *, gallery_size: int = 6, seed: int = 0, frames: bool = Tr
     gens = res["generations"]
     if not gens:
         raise ValueError(f"{run_dir}: no generation logged yet")
-    config = config_lib.from_dict(tomllib.loads(str(res["attrs"]["config"])))
+    config = config_lib.from_results_attrs(res["attrs"])
     task = make_task(config)
     reference = HypervolumeReference.from_attrs(res["attrs"])
     out = run_dir / "plots"

@@ -16,7 +16,6 @@ import argparse
 import html
 import io
 import sys
-import tomllib
 from pathlib import Path
 
 import matplotlib
@@ -136,7 +135,7 @@ def write_report(run_dir, *, max_designs: int = 48, frames: bool = True) -> Path
     res = load(run_dir)
     if not res["generations"]:
         raise ValueError(f"{run_dir}: no generation logged yet")
-    config = config_lib.from_dict(tomllib.loads(str(res["attrs"]["config"])))
+    config = config_lib.from_results_attrs(res["attrs"])
     task = make_task(config)
     names = [str(n) for n in task.objective_names]
     reference = HypervolumeReference.from_attrs(res["attrs"])

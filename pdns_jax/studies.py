@@ -18,7 +18,6 @@ among distinct designs (clones count once) with a fixed seed.
 from __future__ import annotations
 
 import dataclasses
-import tomllib
 from pathlib import Path
 
 import jax
@@ -26,7 +25,6 @@ import jax.numpy as jnp
 import numpy as np
 import shapely
 
-from fem_jax.materials import Material
 from fem_jax.newton import NewtonStatus
 from pdns_jax import config as config_lib
 from pdns_jax.analyse import elites, feasible_population, nondominated
@@ -41,7 +39,7 @@ def run_config(run_dir) -> config_lib.Config:
     """The configuration stored in a run folder's results."""
     path = Path(run_dir)
     attrs = load_attrs(path / "results.h5" if path.is_dir() else path)
-    return config_lib.from_dict(tomllib.loads(str(attrs["config"])))
+    return config_lib.from_results_attrs(attrs)
 
 
 def _last_feasible(run_dir):
@@ -130,9 +128,7 @@ def evaluate(config, spec, rho: np.ndarray):
     """Objective ``[B]`` and status ``[B]`` of densities ``rho [B, nely, nelx]`` in scenario
     ``spec`` on the mesh and set-up of ``config`` (the 4-objective study's configuration)."""
     task = make_task(config)
-    g = config.grasp
-    material = Material(E=g.E, nu=g.nu, thickness=g.thickness)
-    scenario = build_scenario(spec, g, task.mesh, material)
+    scenario = build_scenario(spec, config.grasp, task.mesh, task.scenarios[0].scene.material)
     value, status, _ = jax.jit(lambda r: task.simulate(r, scenario))(jnp.asarray(rho))
     return np.asarray(value), np.asarray(status)
 
