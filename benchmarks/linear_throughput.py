@@ -98,9 +98,7 @@ class _Assembler:
         self.pattern = pattern
         self.ke0 = linear.q4_stiffness(mesh.hx, mesh.hy, problem.material.nu).ravel()
         self.spring = np.asarray(problem.springs)[free]
-        self.diag = pattern.indptr[:-1] + np.array([
-            np.searchsorted(pattern.indices[pattern.indptr[j]:pattern.indptr[j + 1]], j)
-            for j in range(free.size)])
+        self.diag = np.nonzero(csc_rows == csc_cols)[0]  # column order: the diagonal j, j
         self.f = problem.load[free]
         self.mat = problem.material
 
