@@ -16,7 +16,7 @@ and batched throughput.
 Usage::
 
     PYTHONPATH=. python benchmarks/contact_perf.py [--steps 10,10] [--batch 4] [--dhat 0.1] \
-        [--cases none,rigid,soft] [--radial 16]
+        [--cases none,rigid,soft,rigid+self] [--radial 16]
 """
 
 from __future__ import annotations
@@ -68,7 +68,10 @@ def fin_ray_finger(mesh):
 
 def grasp_scene(mesh, steps, contact, dhat_rel, radial=16, delta_y=5.0, delta_x=10.0,
                 **options):
-    """``contact``: ``None``, ``"rigid"`` or ``"soft"``; ``options`` go to ContactModel."""
+    """``contact``: ``None``, ``"rigid"`` or ``"soft"``, with ``"+self"`` for self-contact;
+    ``options`` go to ContactModel."""
+    if contact is not None and contact.endswith("+self"):
+        contact, options = contact[: -len("+self")], dict(options, self_contact=True)
     n_close, n_pull = steps
     n = n_close + n_pull
     tr = np.zeros((n, 2, 2))
@@ -123,7 +126,8 @@ def main():
     ap.add_argument("--steps", default="10,10", help="closure,pull load steps")
     ap.add_argument("--batch", type=int, default=4)
     ap.add_argument("--dhat", type=float, default=0.1, help="dhat relative to the element size")
-    ap.add_argument("--cases", default="none,rigid,soft")
+    ap.add_argument("--cases", default="none,rigid,soft",
+                    help="comma-separated: none, rigid, soft, rigid+self, soft+self")
     ap.add_argument("--radial", type=int, default=16, help="soft disc: elements per radius")
     ap.add_argument("--scaling", default="", help="segment capacities to time, e.g. 400,800")
     args = ap.parse_args()
@@ -150,7 +154,7 @@ def main():
         if contact != "none":
             c = hist.contact
             print("  step  delta_y  delta_x  contact_N  pull_N  length_mm  min_dist  kappa  lag"
-                  "  obj_energy_Nmm")
+                  "  obj_energy_Nmm  self_pairs")
             for k in range(path.shape[0]):
                 dy = -float(path[k, 2 * scene.mesh.nearest_node(S_NODE) + 1])
                 dx = -float(path[k, 2 * scene.mesh.nearest_node(S_NODE)])
@@ -159,7 +163,7 @@ def main():
                 print(f"  {k:4d} {dy:8.2f} {dx:8.2f} {fn:10.3f} {pull:7.3f} "
                       f"{float(c.length[k]):10.2f} {float(c.min_distance[k]):9.2e} "
                       f"{float(c.kappa[k]):6.0f} {int(c.friction_updates[k]):4d} "
-                      f"{float(c.object_energy[k]):9.4f}")
+                      f"{float(c.object_energy[k]):9.4f} {int(c.self_pairs[k]):5d}")
             if args.batch < 1:
                 continue
             batch = jnp.stack([rho] * args.batch)

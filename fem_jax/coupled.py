@@ -83,8 +83,16 @@ class OnBody:
     def element_hessians(self, u, data):
         ke = self.term.element_hessians(self._slice(u), self._data(data))
         other = self.system.other if self.first else self.system.body
-        pad = jnp.zeros((other.n_elements, 8, 8), ke.dtype)
-        return jnp.concatenate([ke, pad] if self.first else [pad, ke])
+
+        def place(m):
+            pad = jnp.zeros((other.n_elements, 8, 8), m.dtype)
+            return jnp.concatenate([m, pad] if self.first else [pad, m])
+
+        if isinstance(ke, CoupledHessian):  # a term coupling elements of this body
+            offset = 0 if self.first else self.system.body.n_dofs
+            return CoupledHessian(place(ke.elements), place(ke.contact), ke.pairs,
+                                  ke.pair_dofs + offset)
+        return place(ke)
 
     def max_step(self, u, du, data):
         if not hasattr(self.term, "max_step"):
@@ -92,37 +100,48 @@ class OnBody:
         return self.term.max_step(self._slice(u), self._slice(du), self._data(data))
 
 
+def _blocks(system):
+    """``(mesh, dof offset, element offset)`` of each body of ``system`` (a
+    :class:`TwoBodySystem`, or one :class:`~fem_jax.mesh.StructuredMesh` whose contact couples
+    its own elements, as self-contact does)."""
+    if isinstance(system, TwoBodySystem):
+        return ((system.body, 0, 0),
+                (system.other, system.body.n_dofs, system.body.n_elements))
+    return ((system, 0, 0),)
+
+
 def _coupled_matvec(system, hess: CoupledHessian, springs, x):
     el = hess.elements + hess.contact
-    y = jnp.concatenate([
-        matvec(system.body, el[: system.body.n_elements], x[: system.body.n_dofs]),
-        matvec(system.other, el[system.body.n_elements:], x[system.body.n_dofs:])])
+    y = jnp.concatenate([matvec(m, el[e0: e0 + m.n_elements], x[d0: d0 + m.n_dofs])
+                         for m, d0, e0 in _blocks(system)])
     xp = x[hess.pair_dofs]  # [P, 16]
     y = y.at[hess.pair_dofs.reshape(-1)].add(jnp.einsum("pij,pj->pi", hess.pairs, xp).reshape(-1))
     return y + springs * x
 
 
-def coupled_solve(system: TwoBodySystem, hess: CoupledHessian, fixed, rhs, spring_diag, *,
+def coupled_solve(system, hess: CoupledHessian, fixed, rhs, spring_diag, *,
                   rtol=1e-10, max_iters=400):
     """Solve ``K x = rhs`` on free DOFs, ``x = rhs`` on ``fixed`` (the contract of
-    :func:`fem_jax.solvers.solve_spd`) for a two-body :class:`CoupledHessian` by PCG.
+    :func:`fem_jax.solvers.solve_spd`) for a :class:`CoupledHessian` by PCG, preconditioned by
+    each body's block Cholesky (``system``: a :class:`TwoBodySystem`, or one body's
+    :class:`~fem_jax.mesh.StructuredMesh` when only its own elements are coupled).
 
     Returns ``(x, status)``: ``NOT_POSITIVE_DEFINITE`` if a body's factorisation fails or CG
     meets a non-positive curvature, ``INACCURATE`` if the relative residual is above ``rtol``
     after ``max_iters`` iterations.
     """
-    n1, e1 = system.body.n_dofs, system.body.n_elements
     free = 1.0 - fixed.astype(rhs.dtype)
     el = hess.elements + hess.contact
-    f1 = spd_factor(system.body, el[:e1], free[:n1], spring_diag[:n1])
-    f2 = spd_factor(system.other, el[e1:], free[n1:], spring_diag[n1:])
+    blocks = _blocks(system)
+    factors = [spd_factor(m, el[e0: e0 + m.n_elements], free[d0: d0 + m.n_dofs],
+                          spring_diag[d0: d0 + m.n_dofs]) for m, d0, e0 in blocks]
 
     def op(x):  # eliminated operator F K F + (I - F)
         return free * _coupled_matvec(system, hess, spring_diag, free * x) + (1.0 - free) * x
 
     def precond(r):
-        return jnp.concatenate([spd_apply(system.body, f1, r[:n1]),
-                                spd_apply(system.other, f2, r[n1:])])
+        return jnp.concatenate([spd_apply(m, f, r[d0: d0 + m.n_dofs])
+                                for (m, d0, _), f in zip(blocks, factors, strict=True)])
 
     fixed_f = 1.0 - free
     b = free * (rhs - _coupled_matvec(system, hess, spring_diag, fixed_f * rhs)) + fixed_f * rhs
@@ -148,7 +167,7 @@ def coupled_solve(system: TwoBodySystem, hess: CoupledHessian, fixed, rhs, sprin
         beta = jnp.dot(r_new, z_new) / jnp.where(rz != 0, rz, 1.0)
         return x, r_new, z_new, z_new + beta * p, k + 1, ok
 
-    ok0 = f1.ok & f2.ok
+    ok0 = jnp.all(jnp.stack([f.ok for f in factors]))
     x, r, _, _, _, ok = jax.lax.while_loop(cond, body, (x0, r0, z0, z0, 0, ok0))
     ok = ok & jnp.all(jnp.isfinite(x))
     accurate = jnp.linalg.norm(r) <= rtol * bnorm

@@ -166,12 +166,15 @@ class ContactHistory(NamedTuple):
       friction_updates: ``[n_steps]`` lagged-friction solves of each step.
       object_energy: ``[n_steps]`` strain energy of a deformable object (N mm; 0 if rigid).
       pair_overflow: ``[n_steps]`` body-object segment pairs within dhat beyond
-        ``pair_capacity`` (they get no Hessian; a step that ends with any is
-        ``CAPACITY_EXCEEDED``; always 0 for rigid objects).
+        ``pair_capacity`` (they get no Hessian) plus body segment pairs within reach of each
+        other beyond ``self_capacity`` (they get no self-contact energy); a step that ends with
+        any is ``CAPACITY_EXCEEDED``; always 0 for rigid objects without self-contact.
+      self_pairs: ``[n_steps]`` segment pairs of the body within dhat of each other (0 without
+        self-contact).
       segments: int32, contact segments of the design.
       start_segment, start_pair, start_distance: the closest pair at the start (segment slot,
-        pair index in obstacle order; -1, -1 for the deformable object) and its distance (mm);
-        ``<= 0`` gives ``START_INTERSECTING``.
+        pair index in obstacle order; -1, -1 for the deformable object; -1, -2 for a pair of the
+        body's own segments) and its distance (mm); ``<= 0`` gives ``START_INTERSECTING``.
       object_u: ``[n_object_dofs]`` final displacement of a deformable object (mm; empty if
         rigid), on the object's mesh.
     """
@@ -185,6 +188,7 @@ class ContactHistory(NamedTuple):
     friction_updates: jax.Array
     object_energy: jax.Array
     pair_overflow: jax.Array
+    self_pairs: jax.Array
     segments: jax.Array
     start_segment: jax.Array
     start_pair: jax.Array
@@ -400,9 +404,11 @@ def make_simulator(scene: Scene):
             target = full(jnp.where(dirichlet, target, 0.0))
             alive = status == NewtonStatus.CONVERGED
             res, data, n_solves = solve_step(data, u, target, force_scale, alive)
-            if contact is not None and contact.soft is not None:
+            n_over = jnp.zeros((), jnp.int32)
+            if contact is not None and contact.has_pair_capacity:
                 # Missing pair Hessians explain a failed solve too: report the capacity.
-                over = alive & (contact.soft.overflow(res.u, data) > 0)
+                n_over = jnp.where(alive, contact.overflow(res.u, data), 0)
+                over = n_over > 0
                 res = res._replace(status=jnp.where(
                     over, NewtonStatus.CAPACITY_EXCEEDED, res.status).astype(jnp.int32))
             ok = alive & (res.status == NewtonStatus.CONVERGED)
@@ -430,7 +436,8 @@ def make_simulator(scene: Scene):
                           o["min_distance"])
                 cout = (o["force_normal"], o["force_tangential"], o["length"],
                         o["length"] * scene.material.thickness, o["min_distance"], kappa,
-                        jnp.where(alive, n_solves, 0), o["object_energy"], o["pair_overflow"])
+                        jnp.where(alive, n_solves, 0), o["object_energy"], n_over,
+                        o["self_pairs"])
             return (u_new, v_new, a_new, g, w_pad, step_status,
                     jnp.where((failed < 0) & ~ok, k, failed), k + 1, ccarry), (out, cout)
 

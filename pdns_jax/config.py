@@ -98,6 +98,8 @@ class GraspConfig:
                              doc="barrier reach relative to the element size")
     soft_radial: int = _field(16, lo=2, doc="soft objects: elements across the radius")
     newton_rtol: float = _field(1e-8, lo=0.0, lo_open=True, doc="Newton relative tolerance")
+    self_contact: bool = _field(False, doc="the gripper's own boundary repels itself (ribs "
+                                "folding onto each other; costs time, see docs/contact.md)")
     keep_out: list = _field([], points=3, doc="extra discs [[x, y, diameter], ...] (mm) that "
                             "the admissible region excludes (grown by clearance), e.g. the "
                             "objects of scenarios a run does not simulate, so that runs on "

@@ -181,6 +181,17 @@ def test_bad_scenes_are_one_clear_line(sections, message):
     assert message in str(err.value) and "\n" not in str(err.value), str(err.value)
 
 
+def test_self_contact_flag_reaches_every_scene():
+    """``grasp.self_contact`` switches the body's self-contact on in all four scenes (rigid
+    and soft); off by default."""
+    assert not any(sc.scene.contact.self_contact for sc in make_task(small_config()).scenarios)
+    task = make_task(small_config(grasp={"self_contact": True}))
+    assert all(sc.scene.contact.self_contact for sc in task.scenarios)
+    assert any(sc.scene.contact.soft is not None for sc in task.scenarios)
+    with pytest.raises(ConfigError, match="self_contact"):
+        config_lib.from_dict({"grasp": {"self_contact": "yes"}})
+
+
 def test_keep_out_discs_leave_the_region_like_objects():
     """A run on the pin alone that keeps out of the large disc evolves in the same region as
     the run on all four objects."""

@@ -2,7 +2,8 @@
 
 A scene's :class:`~fem_jax.contact.ContactModel` becomes: the terms of the incremental
 potential (the rigid-obstacle term on the body; with a deformable object, its elastic energy
-and the body-object contact term, the body's own terms acting on the first block of ``u``),
+and the body-object contact term, the body's own terms acting on the first block of ``u``; with self-contact, the barrier between
+the body's own segments),
 the DOF layout (``u = [u_body, u_object]``), the linear solver (the body's block Cholesky, or
 PCG over both bodies), the per-design contact data, the start-configuration check, the lagged
 friction update and the per-step outputs.
@@ -16,6 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from fem_jax.contact.self_contact import SelfContactTerm
 from fem_jax.contact.soft import SoftContactTerm
 from fem_jax.contact.surface import staircase_surface
 from fem_jax.contact.term import ContactModel, ContactTerm
@@ -37,6 +39,7 @@ class ContactLayer:
       system: the :class:`~fem_jax.coupled.TwoBodySystem` with a deformable object, else
         ``None``.
       object_elastic: the object's elastic term, or ``None``.
+      self_contact: the body's self-contact term, or ``None`` unless the model asks for it.
     """
 
     model: ContactModel
@@ -45,17 +48,20 @@ class ContactLayer:
     soft: SoftContactTerm | None
     system: TwoBodySystem | None
     object_elastic: ElasticTerm | None
+    self_contact: SelfContactTerm | None
 
     @classmethod
     def create(cls, mesh, model: ContactModel, material, coords=None):
         rigid = ContactTerm.create(mesh, model, material, coords)
+        own = SelfContactTerm.create(mesh, model, material, coords) if model.self_contact \
+            else None
         if model.soft is None:
-            return cls(model, mesh, rigid, None, None, None)
+            return cls(model, mesh, rigid, None, None, None, own)
         obj = model.soft
         system = TwoBodySystem(mesh, obj.mesh)
         elastic = ElasticTerm.create(obj.mesh, obj.material, VoidModel(), obj.coords)
         soft = SoftContactTerm.create(mesh, obj, model, material, model.pair_capacity)
-        return cls(model, mesh, rigid, soft, system, elastic)
+        return cls(model, mesh, rigid, soft, system, elastic, own)
 
     # --- layout ----------------------------------------------------------------------------
 
@@ -69,7 +75,9 @@ class ContactLayer:
         return self.mesh if self.system is None else self.system
 
     def linear_solve(self, default):
-        if self.system is None:
+        """The body's solver, or PCG over the coupling blocks of the soft object or of
+        self-contact."""
+        if self.system is None and self.self_contact is None:
             return default
         return coupled_solve
 
@@ -79,10 +87,12 @@ class ContactLayer:
 
     def terms(self, body_terms):
         """All terms over the full ``u``: the body's (``body_terms``), the rigid contact term,
-        and with a deformable object its elastic term and the body-object contact."""
+        with self-contact its term, and with a deformable object its elastic term and the
+        body-object contact."""
+        own = () if self.self_contact is None else (self.self_contact,)
         if self.system is None:
-            return [*body_terms, self.rigid]
-        wrap = [OnBody(t, self.system, True) for t in (*body_terms, self.rigid)]
+            return [*body_terms, self.rigid, *own]
+        wrap = [OnBody(t, self.system, True) for t in (*body_terms, self.rigid, *own)]
         obj = OnBody(self.object_elastic, self.system, False,
                      (("densities", "object_densities"),))
         return [*wrap, obj, self.soft]
@@ -119,6 +129,13 @@ class ContactLayer:
             pair = jnp.where(first, -1, pair)
             dist = jnp.minimum(dist, s_dist)
             ok = ok & s_ok
+        if self.self_contact is not None:
+            o_dist = self.self_contact.min_distance(u0[: self.mesh.n_dofs], c)
+            first = o_dist < dist
+            seg = jnp.where(first, -1, seg)
+            pair = jnp.where(first, -2, pair)
+            dist = jnp.minimum(dist, o_dist)
+            ok = ok & (o_dist > 0)
         return data, surf.overflow, ok, (surf.count, seg, pair, dist)
 
     def _body(self, u):
@@ -127,6 +144,9 @@ class ContactLayer:
     def barrier_gradient(self, u, data):
         """Barrier gradient at ``kappa = 1`` over the full ``u`` (IPC's initial stiffness)."""
         g = self.rigid.barrier_gradient(self._body(u), data)
+        if self.self_contact is not None:
+            c = dict(data["contact"], kappa=jnp.ones((), u.dtype))
+            g = g + jax.grad(self.self_contact.energy)(self._body(u), dict(data, contact=c))
         if self.soft is None:
             return g
         c = dict(data["contact"], kappa=jnp.ones((), u.dtype))
@@ -152,21 +172,40 @@ class ContactLayer:
             return jnp.concatenate([lam.reshape(-1), data["soft"]["lam"].reshape(-1)])
         return lam.reshape(-1)
 
+    def overflow(self, u, data):
+        """Pairs within reach beyond the capacities of the soft object and of self-contact
+        (int32; they get no Hessian or no energy, so a step ending with any is
+        ``CAPACITY_EXCEEDED``)."""
+        n = jnp.zeros((), jnp.int32)
+        if self.soft is not None:
+            n = n + self.soft.overflow(u, data)
+        if self.self_contact is not None:
+            n = n + self.self_contact.overflow(self._body(u), data)
+        return n
+
+    @property
+    def has_pair_capacity(self) -> bool:
+        return self.soft is not None or self.self_contact is not None
+
     def outputs(self, u, data):
         """Per-step outputs (see :class:`~fem_jax.simulate.ContactHistory`)."""
         o = self.rigid.outputs(self._body(u), data["contact"])
+        out = dict(o, object_energy=jnp.zeros((), u.dtype), self_pairs=jnp.zeros((), jnp.int32))
+        if self.self_contact is not None:
+            ub, c = self._body(u), data["contact"]
+            out["min_distance"] = jnp.minimum(out["min_distance"],
+                                              self.self_contact.min_distance(ub, c))
+            out["self_pairs"] = self.self_contact.active_pairs(ub, c)
         if self.soft is None:
-            zero = jnp.zeros((), u.dtype)
-            return dict(o, object_energy=zero, pair_overflow=jnp.zeros((), jnp.int32))
+            return out
         s = self.soft.outputs(u, data)
         obj_u = u[self.mesh.n_dofs:]
-        return {"force_normal": o["force_normal"] + s["force_normal"],
-                "force_tangential": o["force_tangential"] + s["force_tangential"],
-                "length": o["length"] + s["length"],
-                "min_distance": jnp.minimum(o["min_distance"], s["min_distance"]),
-                "object_energy": self.object_elastic.energy(
-                    obj_u, {"densities": data["object_densities"]}),
-                "pair_overflow": self.soft.overflow(u, data)}
+        return dict(out, force_normal=o["force_normal"] + s["force_normal"],
+                    force_tangential=o["force_tangential"] + s["force_tangential"],
+                    length=o["length"] + s["length"],
+                    min_distance=jnp.minimum(out["min_distance"], s["min_distance"]),
+                    object_energy=self.object_elastic.energy(
+                        obj_u, {"densities": data["object_densities"]}))
 
     def update_kappa(self, kappa, d_min, d_prev):
         return self.rigid.update_kappa(kappa, d_min, d_prev)

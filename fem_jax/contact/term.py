@@ -69,6 +69,10 @@ class ContactModel:
       soft: a deformable object (:class:`~fem_jax.contact.soft.SoftDisc`) on its own mesh, or
         ``None``.
       pair_capacity: body-object segment pairs given Hessians per Newton iteration.
+      self_contact: whether the body's boundary segments repel each other
+        (:mod:`fem_jax.contact.self_contact`; frictionless).
+      self_capacity: segment pairs of the body within reach of each other that self-contact
+        can hold (more is ``CAPACITY_EXCEEDED``).
     """
 
     obstacles: tuple
@@ -86,6 +90,8 @@ class ContactModel:
     contact_pressure_rel: float = 1e-3
     soft: object = None
     pair_capacity: int = 256
+    self_contact: bool = False
+    self_capacity: int = 512
 
     def __post_init__(self):
         obstacles = tuple(self.obstacles)
@@ -113,9 +119,10 @@ class ContactModel:
         if self.soft is not None and not hasattr(self.soft, "outline"):
             raise ValueError(f"ContactModel: soft must be a SoftDisc, got "
                              f"{type(self.soft).__name__}")
-        if self.pair_capacity < 1:
-            raise ValueError(f"ContactModel: pair_capacity must be >= 1, got "
-                             f"{self.pair_capacity!r}")
+        for name in ("pair_capacity", "self_capacity"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"ContactModel: {name} must be >= 1, got "
+                                 f"{getattr(self, name)!r}")
         if not 0 < self.ccd_separation < 1:
             raise ValueError(f"ContactModel: ccd_separation must lie in (0, 1), got "
                              f"{self.ccd_separation!r}")

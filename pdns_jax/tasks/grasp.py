@@ -189,11 +189,13 @@ def build_scenario(spec, setup, mesh: StructuredMesh, material: Material) -> Sce
         if spec.soft:
             obj = Material(E=spec.object_E, nu=spec.object_nu, thickness=material.thickness)
             obstacle = SoftDisc(centre, radius, obj, n_radial=setup.soft_radial, mu=mu)
-            contact = ContactModel((wall,), dhat_rel=setup.dhat_rel, soft=obstacle)
+            contact = ContactModel((wall,), dhat_rel=setup.dhat_rel, soft=obstacle,
+                                   self_contact=setup.self_contact)
         else:
             obstacle = (Polygon(polygon_outline(spec), mu=mu) if spec.object == "polygon"
                         else Disc(centre, radius, mu=mu))
-            contact = ContactModel((wall, obstacle), dhat_rel=setup.dhat_rel)
+            contact = ContactModel((wall, obstacle), dhat_rel=setup.dhat_rel,
+                                   self_contact=setup.self_contact)
     newton = NewtonConfig(max_iters=spec.newton_iters, rtol=setup.newton_rtol)
     scene = Scene(mesh, dirichlet, pad_of_dof, 2, material, inertia=spec.inertia,
                   dt=spec.duration / n, newton=newton, contact=contact)

@@ -1,0 +1,177 @@
+"""Self-contact of the body: against ipc-toolkit, stacked blocks against one block, a slit
+closing, the capacity status."""
+
+import ipctk
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from fem_jax.contact import ContactModel, Wall, staircase_surface
+from fem_jax.contact.self_contact import SelfContactTerm
+from fem_jax.materials import Material
+from fem_jax.mesh import StructuredMesh
+from fem_jax.newton import NewtonStatus
+from fem_jax.simulate import Scene, make_simulator
+
+MAT = Material(E=1.5, nu=0.45, thickness=1.0)
+FAR = (Wall((0.0, 1.0), -50.0),)  # an obstacle out of reach: the scenes below test the body
+
+
+def _slit_block():
+    """8x6 block of 1 mm elements with a one-element slit from x = 2 to the right edge at
+    y in [2, 3]."""
+    mesh = StructuredMesh(8, 6, 8.0, 6.0)
+    rho = np.ones(mesh.shape)
+    rho[2, 2:] = 0.0
+    return mesh, rho
+
+
+def _surface_data(mesh, rho, capacity, kappa=1.0):
+    surf = staircase_surface(mesh, jnp.asarray(rho), capacity)
+    return surf, {"contact": {"element": surf.element, "local": surf.local,
+                              "length": surf.length, "mask": surf.mask,
+                              "kappa": jnp.asarray(kappa)}}
+
+
+def _assemble(mesh, hess):
+    """Dense matrix of a :class:`CoupledHessian` on one body."""
+    K = np.zeros((mesh.n_dofs, mesh.n_dofs))
+    ed = np.asarray(mesh.element_dofs)
+    el = np.asarray(hess.elements + hess.contact)
+    for e in range(mesh.n_elements):
+        K[np.ix_(ed[e], ed[e])] += el[e]
+    for p, dofs in zip(np.asarray(hess.pairs), np.asarray(hess.pair_dofs), strict=True):
+        np.add.at(K, (dofs[:, None], dofs[None, :]), p)
+    return K
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_self_contact_matches_ipctk_area_weighted(seed):
+    """The slit's upper face lowered to 0.05-0.35 mm over its lower face (dhat = 0.4 mm),
+    nodes jittered: energy, gradient and the assembled (unprojected) Hessian are twice ipctk's
+    area-weighted barrier potential on the body's boundary polyline."""
+    mesh, rho = _slit_block()
+    model = ContactModel(FAR, dhat_rel=0.4, self_contact=True, self_capacity=64)
+    term = SelfContactTerm.create(mesh, model, MAT)
+    surf, data = _surface_data(mesh, rho, 80, kappa=2.5)
+    rng = np.random.default_rng(seed)
+    xy = mesh.coords
+    u = rng.normal(0.0, 0.02, mesh.n_dofs)
+    upper = (xy[:, 1] >= 3.0) & (xy[:, 0] >= 3.0)
+    u[1::2] -= np.where(upper, rng.uniform(0.65, 0.95, len(xy)), 0.0)
+    m = int(surf.count)
+    el = np.asarray(mesh.elements)[np.asarray(surf.element[:m])]
+    loc = np.asarray(surf.local[:m])
+    seg_nodes = np.stack([el[np.arange(m), loc[:, 0]], el[np.arange(m), loc[:, 1]]], 1)
+    nodes = np.unique(seg_nodes)
+    index = {n: i for i, n in enumerate(nodes)}
+    V = xy[nodes] + u.reshape(-1, 2)[nodes]
+    E = np.array([[index[a], index[b]] for a, b in seg_nodes], np.int64)
+    cm = ipctk.CollisionMesh(xy[nodes], E)
+    C = ipctk.NormalCollisions()
+    C.use_area_weighting = True
+    C.build(cm, V, term.dhat)
+    assert len(C) >= 8  # the slit faces, and nothing of the outer boundary
+    B = ipctk.BarrierPotential(term.dhat, 2.5)
+    uj = jnp.asarray(u)
+    np.testing.assert_allclose(float(jax.jit(term.energy)(uj, data)), 2 * B(C, cm, V),
+                               rtol=1e-8)
+    g = np.asarray(jax.jit(jax.grad(term.energy))(uj, data)).reshape(-1, 2)
+    g_ref = 2 * B.gradient(C, cm, V).reshape(-1, 2)
+    np.testing.assert_allclose(g[nodes], g_ref, rtol=1e-8, atol=1e-8 * np.abs(g_ref).max())
+    hess = jax.jit(lambda x, d: term.element_hessians(x, d, project=False))(uj, data)
+    K = _assemble(mesh, hess)
+    dofs = np.stack([2 * nodes, 2 * nodes + 1], 1).reshape(-1)
+    H_ref = 2 * B.hessian(C, cm, V).toarray()
+    np.testing.assert_allclose(K[np.ix_(dofs, dofs)], H_ref, rtol=1e-8,
+                               atol=1e-8 * np.abs(H_ref).max())
+    # The energy is the sum over all pairs: the candidate selection drops none.
+    assert int(term.overflow(uj, data)) == 0
+    assert int(term.active_pairs(uj, data["contact"])) >= 4
+
+
+def _rollers(mesh, top_dy):
+    """Top edge lowered by ``top_dy [n_steps]`` (u_y only), bottom edge held in y, one node of
+    each edge held in x: uniaxial compression, the sides free."""
+    top, bottom = mesh.edge_nodes("top"), mesh.edge_nodes("bottom")
+    dirichlet = np.zeros(mesh.n_dofs, bool)
+    dirichlet[2 * top + 1] = dirichlet[2 * bottom + 1] = True
+    dirichlet[2 * top[0]] = dirichlet[2 * bottom[0]] = True
+    pad = np.full(mesh.n_dofs, -1)
+    pad[2 * top + 1] = 0
+    path = np.zeros((len(top_dy), mesh.n_dofs))
+    path[:, 2 * top + 1] = -np.asarray(top_dy)[:, None]
+    return dirichlet, pad, path
+
+
+def _compress(mesh, rho, top_dy, **model):
+    dirichlet, pad, path = _rollers(mesh, top_dy)
+    contact = ContactModel(FAR, **model)
+    sim = jax.jit(make_simulator(Scene(mesh, dirichlet, pad, 1, MAT, contact=contact)))
+    h = sim(jnp.asarray(rho), jnp.asarray(path))
+    assert all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree_util.tree_leaves(h))
+    return h
+
+
+def test_stacked_blocks_carry_load_like_one_block():
+    """Two 6x3 mm blocks, one on the other with a 1 mm gap (two separate bodies on one mesh),
+    the upper one lowered 1.25 mm: no force until the gap closes, then the stiffness of one
+    6x6 mm block (frictionless interface, uniaxial stress) within 2 %; that block's small-strain
+    stiffness is the plane-strain ``E / (1 - nu^2) * width / height`` within 3 %."""
+    mesh = StructuredMesh(6, 7, 6.0, 7.0)
+    rho = np.ones(mesh.shape)
+    rho[3, :] = 0.0
+    dy = np.array([0.3, 0.6, 0.9, 1.05, 1.15, 1.25])
+    h = _compress(mesh, rho, dy, self_contact=True, dhat_rel=0.05)
+    assert int(h.status) == NewtonStatus.CONVERGED
+    force = -np.asarray(h.reactions)[:, 0, 1]  # the pad pushes down
+    d = np.asarray(h.contact.min_distance)
+    assert np.all(d > 0)
+    assert np.all(np.asarray(h.contact.self_pairs)[3:] >= 6)  # the whole interface touches
+    assert np.all(np.abs(force[:3]) < 1e-4)  # only the void row resists before closure
+    k_stack = np.diff(force[3:]) / np.diff(dy[3:])
+
+    solid = np.ones((6, 6))
+    one = StructuredMesh(6, 6, 6.0, 6.0)
+    dy1 = np.array([0.01, 0.05, 0.15, 0.25])
+    h1 = _compress(one, solid, dy1, self_contact=True, dhat_rel=0.05)
+    assert int(h1.status) == NewtonStatus.CONVERGED
+    force1 = -np.asarray(h1.reactions)[:, 0, 1]
+    np.testing.assert_allclose(k_stack, np.diff(force1[1:]) / np.diff(dy1[1:]), rtol=0.02)
+    # Small strain (0.17 %): linear plane strain; beyond, Neo-Hookean stiffens in compression.
+    k_lin = MAT.E / (1 - MAT.nu ** 2) * 6.0 * MAT.thickness / 6.0
+    assert force1[0] / dy1[0] == pytest.approx(k_lin, rel=0.03)
+
+
+def test_slit_closing_does_not_interpenetrate():
+    """The slit block pressed down 1.6 mm over 8 steps: with self-contact the slit closes and
+    its faces never cross (positive distance at every step, pairs in contact at the end);
+    without it, the upper face passes through the lower one."""
+    mesh, rho = _slit_block()
+    dy = np.linspace(0.2, 1.6, 8)
+    h = _compress(mesh, rho, dy, self_contact=True)
+    assert int(h.status) == NewtonStatus.CONVERGED
+    assert np.all(np.asarray(h.contact.min_distance) > 0)
+    assert int(h.contact.self_pairs[-1]) >= 4
+    xy = mesh.coords
+    lower = (np.abs(xy[:, 1] - 2.0) < 1e-9) & (xy[:, 0] >= 3.0)
+    upper = (np.abs(xy[:, 1] - 3.0) < 1e-9) & (xy[:, 0] >= 3.0)
+
+    def gap(hist):
+        y = xy[:, 1] + np.asarray(hist.u)[1::2]
+        return y[upper] - y[lower]
+
+    assert np.all(gap(h) > 0)
+    off = _compress(mesh, rho, dy)
+    assert int(off.status) == NewtonStatus.CONVERGED and int(off.contact.self_pairs[-1]) == 0
+    assert np.any(gap(off) < 0)
+
+
+def test_self_pairs_beyond_capacity_are_a_status():
+    """A slit closing with room for two segment pairs only: CAPACITY_EXCEEDED, counted."""
+    mesh, rho = _slit_block()
+    h = _compress(mesh, rho, np.linspace(0.2, 1.6, 8), self_contact=True, self_capacity=2)
+    assert int(h.status) == NewtonStatus.CAPACITY_EXCEEDED
+    k = int(h.failed_step)
+    assert k > 0 and int(h.contact.pair_overflow[k]) > 0  # once the slit faces meet
