@@ -98,8 +98,6 @@ class GraspConfig:
                              doc="barrier reach relative to the element size")
     soft_radial: int = _field(16, lo=2, doc="soft objects: elements across the radius")
     newton_rtol: float = _field(1e-8, lo=0.0, lo_open=True, doc="Newton relative tolerance")
-    self_contact: bool = _field(False, doc="the gripper's own boundary repels itself (ribs "
-                                "folding onto each other; costs time, see docs/contact.md)")
     keep_out: list = _field([], points=3, doc="extra discs [[x, y, diameter], ...] (mm) that "
                             "the admissible region excludes (grown by clearance), e.g. the "
                             "objects of scenarios a run does not simulate, so that runs on "
@@ -130,7 +128,9 @@ class ScenarioConfig:
     contact: bool = _field(True, doc="contact with the object and the symmetry wall")
     friction: bool = _field(True, doc="friction between gripper and object")
     inertia: bool = _field(False, doc="Newmark dynamics instead of quasi-static steps")
-    self_contact: bool = _field(False, doc="contact of the gripper with itself")
+    self_contact: bool = _field(False, doc="the gripper's own boundary repels itself (ribs "
+                                "folding onto each other; about 1.75x the time per Newton "
+                                "iteration, docs/contact.md)")
     close_steps: int = _field(10, lo=1, doc="load steps of the closure")
     pull_steps: int = _field(10, lo=1, doc="load steps of the pull")
     duration: float = _field(1.0, lo=0.0, lo_open=True, doc="simulated time (s; inertia only)")

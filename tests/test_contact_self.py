@@ -1,5 +1,7 @@
 """Self-contact of the body: against ipc-toolkit, stacked blocks against one block, a slit
-closing, the capacity status."""
+closing, the capacity count."""
+
+import functools
 
 import ipctk
 import jax
@@ -46,20 +48,38 @@ def _assemble(mesh, hess):
     return K
 
 
+@functools.cache
+def _closing_slit_term(capacity=64):
+    """The slit block's self-contact term (dhat = 0.4 mm) and its jitted functions."""
+    mesh, _ = _slit_block()
+    model = ContactModel(FAR, dhat_rel=0.4, self_contact=True, self_capacity=capacity)
+    term = SelfContactTerm.create(mesh, model, MAT)
+    hessian = jax.jit(lambda x, d: term.element_hessians(x, d, project=False))
+    return term, jax.jit(term.energy), jax.jit(jax.grad(term.energy)), hessian, jax.jit(
+        term.overflow)
+
+
+def _closing_slit(seed):
+    """Displacements lowering the slit's upper face to 0.05-0.35 mm over its lower face."""
+    mesh, _ = _slit_block()
+    rng = np.random.default_rng(seed)
+    xy = mesh.coords
+    u = rng.normal(0.0, 0.02, mesh.n_dofs)
+    upper = (xy[:, 1] >= 3.0) & (xy[:, 0] >= 3.0)
+    u[1::2] -= np.where(upper, rng.uniform(0.65, 0.95, len(xy)), 0.0)
+    return u
+
+
 @pytest.mark.parametrize("seed", range(3))
 def test_self_contact_matches_ipctk_area_weighted(seed):
     """The slit's upper face lowered to 0.05-0.35 mm over its lower face (dhat = 0.4 mm),
     nodes jittered: energy, gradient and the assembled (unprojected) Hessian are twice ipctk's
     area-weighted barrier potential on the body's boundary polyline."""
     mesh, rho = _slit_block()
-    model = ContactModel(FAR, dhat_rel=0.4, self_contact=True, self_capacity=64)
-    term = SelfContactTerm.create(mesh, model, MAT)
+    term, energy, grad, hessian, overflow = _closing_slit_term()
     surf, data = _surface_data(mesh, rho, 80, kappa=2.5)
-    rng = np.random.default_rng(seed)
     xy = mesh.coords
-    u = rng.normal(0.0, 0.02, mesh.n_dofs)
-    upper = (xy[:, 1] >= 3.0) & (xy[:, 0] >= 3.0)
-    u[1::2] -= np.where(upper, rng.uniform(0.65, 0.95, len(xy)), 0.0)
+    u = _closing_slit(seed)
     m = int(surf.count)
     el = np.asarray(mesh.elements)[np.asarray(surf.element[:m])]
     loc = np.asarray(surf.local[:m])
@@ -75,20 +95,32 @@ def test_self_contact_matches_ipctk_area_weighted(seed):
     assert len(C) >= 8  # the slit faces, and nothing of the outer boundary
     B = ipctk.BarrierPotential(term.dhat, 2.5)
     uj = jnp.asarray(u)
-    np.testing.assert_allclose(float(jax.jit(term.energy)(uj, data)), 2 * B(C, cm, V),
-                               rtol=1e-8)
-    g = np.asarray(jax.jit(jax.grad(term.energy))(uj, data)).reshape(-1, 2)
+    np.testing.assert_allclose(float(energy(uj, data)), 2 * B(C, cm, V), rtol=1e-8)
+    g = np.asarray(grad(uj, data)).reshape(-1, 2)
     g_ref = 2 * B.gradient(C, cm, V).reshape(-1, 2)
     np.testing.assert_allclose(g[nodes], g_ref, rtol=1e-8, atol=1e-8 * np.abs(g_ref).max())
-    hess = jax.jit(lambda x, d: term.element_hessians(x, d, project=False))(uj, data)
-    K = _assemble(mesh, hess)
+    K = _assemble(mesh, hessian(uj, data))
     dofs = np.stack([2 * nodes, 2 * nodes + 1], 1).reshape(-1)
     H_ref = 2 * B.hessian(C, cm, V).toarray()
     np.testing.assert_allclose(K[np.ix_(dofs, dofs)], H_ref, rtol=1e-8,
                                atol=1e-8 * np.abs(H_ref).max())
     # The energy is the sum over all pairs: the candidate selection drops none.
-    assert int(term.overflow(uj, data)) == 0
+    assert int(overflow(uj, data)) == 0
     assert int(term.active_pairs(uj, data["contact"])) >= 4
+
+
+def test_self_pairs_beyond_capacity_are_counted():
+    """The closing slit with room for two segment pairs: the overflow counts the rest (the
+    simulator turns any into ``CAPACITY_EXCEEDED``, as for the soft object's pairs:
+    ``tests/test_contact_soft.py::test_pair_capacity_overflow_is_a_status``)."""
+    mesh, rho = _slit_block()
+    _, data = _surface_data(mesh, rho, 80)
+    u = jnp.asarray(_closing_slit(0))
+    full, small = _closing_slit_term()[0], _closing_slit_term(2)[0]
+    n_near = int(full._near(u, data["contact"])[5])
+    assert n_near > 2
+    assert int(jax.jit(small.overflow)(u, data)) == n_near - 2
+    assert int(jax.jit(full.overflow)(u, data)) == 0
 
 
 def _rollers(mesh, top_dy):
@@ -115,32 +147,38 @@ def _compress(mesh, rho, top_dy, **model):
 
 
 def test_stacked_blocks_carry_load_like_one_block():
-    """Two 6x3 mm blocks, one on the other with a 1 mm gap (two separate bodies on one mesh),
-    the upper one lowered 1.25 mm: no force until the gap closes, then the stiffness of one
-    6x6 mm block (frictionless interface, uniaxial stress) within 2 %; that block's small-strain
-    stiffness is the plane-strain ``E / (1 - nu^2) * width / height`` within 3 %."""
+    """Two 6x3 mm blocks, one on the other with a 1 mm gap (two separate bodies on one 6x7
+    mesh), the upper one lowered 1.25 mm under rollers: no force until the gap closes, then
+    the force-strain slope of one solid 6x7 mm block on the same scene at the same strains
+    (frictionless interface, uniaxial stress) within 2 %; that block's small-strain stiffness
+    is plane strain's ``E / (1 - nu^2) W / H`` within 3 %."""
     mesh = StructuredMesh(6, 7, 6.0, 7.0)
-    rho = np.ones(mesh.shape)
-    rho[3, :] = 0.0
+    dirichlet, pad, _ = _rollers(mesh, [0.0])
+    contact = ContactModel(FAR, self_contact=True, dhat_rel=0.05)
+    sim = jax.jit(make_simulator(Scene(mesh, dirichlet, pad, 1, MAT, contact=contact)))
+
+    def compress(rho, dy):
+        h = sim(jnp.asarray(rho), jnp.asarray(_rollers(mesh, dy)[2]))
+        assert all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree_util.tree_leaves(h))
+        assert int(h.status) == NewtonStatus.CONVERGED
+        assert np.all(np.asarray(h.contact.min_distance) > 0)
+        return h, -np.asarray(h.reactions)[:, 0, 1]  # the pad pushes down
+
+    stacked = np.ones(mesh.shape)
+    stacked[3, :] = 0.0
     dy = np.array([0.3, 0.6, 0.9, 1.05, 1.15, 1.25])
-    h = _compress(mesh, rho, dy, self_contact=True, dhat_rel=0.05)
-    assert int(h.status) == NewtonStatus.CONVERGED
-    force = -np.asarray(h.reactions)[:, 0, 1]  # the pad pushes down
-    d = np.asarray(h.contact.min_distance)
-    assert np.all(d > 0)
+    h, force = compress(stacked, dy)
     assert np.all(np.asarray(h.contact.self_pairs)[3:] >= 6)  # the whole interface touches
     assert np.all(np.abs(force[:3]) < 1e-4)  # only the void row resists before closure
-    k_stack = np.diff(force[3:]) / np.diff(dy[3:])
-
-    solid = np.ones((6, 6))
-    one = StructuredMesh(6, 6, 6.0, 6.0)
-    dy1 = np.array([0.01, 0.05, 0.15, 0.25])
-    h1 = _compress(one, solid, dy1, self_contact=True, dhat_rel=0.05)
-    assert int(h1.status) == NewtonStatus.CONVERGED
-    force1 = -np.asarray(h1.reactions)[:, 0, 1]
-    np.testing.assert_allclose(k_stack, np.diff(force1[1:]) / np.diff(dy1[1:]), rtol=0.02)
-    # Small strain (0.17 %): linear plane strain; beyond, Neo-Hookean stiffens in compression.
-    k_lin = MAT.E / (1 - MAT.nu ** 2) * 6.0 * MAT.thickness / 6.0
+    # Strain of the blocks: compression (dy - 1 + interface gap) over the 6 mm of material.
+    strain = (dy[3:] - 1.0 + np.asarray(h.contact.min_distance)[3:]) / 6.0
+    dy1 = np.concatenate([[0.01, 0.02, 0.03], 7.0 * strain])  # the solid 7 mm block
+    h1, force1 = compress(np.ones(mesh.shape), dy1)
+    assert int(h1.contact.self_pairs[-1]) == 0
+    np.testing.assert_allclose(np.diff(force[3:]) / np.diff(strain),
+                               np.diff(force1[3:]) / np.diff(strain), rtol=0.02)
+    # Small strain (0.14 %): linear plane strain; beyond, Neo-Hookean stiffens in compression.
+    k_lin = MAT.E / (1 - MAT.nu ** 2) * 6.0 * MAT.thickness / 7.0
     assert force1[0] / dy1[0] == pytest.approx(k_lin, rel=0.03)
 
 
@@ -166,12 +204,3 @@ def test_slit_closing_does_not_interpenetrate():
     off = _compress(mesh, rho, dy)
     assert int(off.status) == NewtonStatus.CONVERGED and int(off.contact.self_pairs[-1]) == 0
     assert np.any(gap(off) < 0)
-
-
-def test_self_pairs_beyond_capacity_are_a_status():
-    """A slit closing with room for two segment pairs only: CAPACITY_EXCEEDED, counted."""
-    mesh, rho = _slit_block()
-    h = _compress(mesh, rho, np.linspace(0.2, 1.6, 8), self_contact=True, self_capacity=2)
-    assert int(h.status) == NewtonStatus.CAPACITY_EXCEEDED
-    k = int(h.failed_step)
-    assert k > 0 and int(h.contact.pair_overflow[k]) > 0  # once the slit faces meet

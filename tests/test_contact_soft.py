@@ -19,19 +19,26 @@ SOFT = Material(E=0.5, nu=0.45, thickness=1.0)
 FAR_WALL = Wall((0.0, 1.0), -100.0)
 
 
+_SIMULATORS: dict = {}  # one compiled simulator per scene: parametrised cases share it
+
+
 def _squeeze(h, m, R, delta, n, mu=0.0, gap_rel=0.05, tr=None, **model):
     """A block (8 x 3 mm, elements h) lowered by ``delta`` onto a soft half-disc below it in
     ``n`` steps (or moved along the pad translations ``tr [n_steps, 1, 2]``)."""
     mesh = StructuredMesh(int(round(8.0 / h)), int(round(3.0 / h)), 8.0, 3.0, -4.0, 0.0)
-    disc = SoftDisc((0.0, -R - gap_rel * h), R, SOFT, n_radial=m, mu=mu)
     if tr is None:
         tr = np.zeros((n, 1, 2))
         tr[:, 0, 1] = -np.linspace(0.0, delta, n + 1)[1:]
     dirichlet, pad, path = pad_dirichlet(mesh, [mesh.edge_nodes("top")], tr)
-    scene = Scene(mesh, dirichlet, pad, 1, BODY,
-                  contact=ContactModel((FAR_WALL,), soft=disc, **model))
-    sim = make_simulator(scene)
-    hist = jax.jit(sim)(jnp.ones(mesh.shape), jnp.asarray(path))
+    key = (h, m, R, mu, gap_rel, tuple(sorted(model.items())))
+    if key not in _SIMULATORS:
+        disc = SoftDisc((0.0, -R - gap_rel * h), R, SOFT, n_radial=m, mu=mu)
+        scene = Scene(mesh, dirichlet, pad, 1, BODY,
+                      contact=ContactModel((FAR_WALL,), soft=disc, **model))
+        sim = make_simulator(scene)
+        _SIMULATORS[key] = sim, jax.jit(sim)
+    sim, run = _SIMULATORS[key]
+    hist = run(jnp.ones(mesh.shape), jnp.asarray(path))
     assert all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree_util.tree_leaves(hist))
     return mesh, sim, hist
 

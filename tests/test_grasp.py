@@ -149,7 +149,8 @@ def test_failed_simulation_gets_its_status_and_the_worst_treatment(task):
     ({"scenario": [{"name": "f1", "delta_x": -1.0}]}, "scenario[0].delta_x: must be >= 0"),
     ({"scenario": [{"name": "f1", "diameter": 120.0, "object_y": 0.0}]},
      "admissible region"),
-    ({"scenario": [{"name": "f1", "self_contact": True}]}, "self-contact"),
+    ({"scenario": [{"name": "f1", "self_contact": True, "contact": False}]},
+     "self-contact needs contact = true"),
     ({"scenario": [{"name": "f1", "soft": True, "object_y": -10.0}]}, "symmetry plane"),
     ({"scenario": [{"name": "a"}, {"name": "a"}]}, "is used twice"),
     ({"scenario": [{"name": "f1", "colour": 1}]}, "scenario[0].colour: unknown key"),
@@ -181,15 +182,15 @@ def test_bad_scenes_are_one_clear_line(sections, message):
     assert message in str(err.value) and "\n" not in str(err.value), str(err.value)
 
 
-def test_self_contact_flag_reaches_every_scene():
-    """``grasp.self_contact`` switches the body's self-contact on in all four scenes (rigid
-    and soft); off by default."""
+def test_self_contact_flag_reaches_its_scene():
+    """``scenario.<name>.self_contact`` switches the body's self-contact on in that scene
+    (rigid or soft) only; off by default."""
     assert not any(sc.scene.contact.self_contact for sc in make_task(small_config()).scenarios)
-    task = make_task(small_config(grasp={"self_contact": True}))
-    assert all(sc.scene.contact.self_contact for sc in task.scenarios)
-    assert any(sc.scene.contact.soft is not None for sc in task.scenarios)
-    with pytest.raises(ConfigError, match="self_contact"):
-        config_lib.from_dict({"grasp": {"self_contact": "yes"}})
+    for name in ("f1", "f2"):  # the rigid disc, the soft disc
+        config = small_config()
+        next(s for s in config.scenario if s.name == name).self_contact = True
+        on = {sc.name: sc.scene.contact.self_contact for sc in make_task(config).scenarios}
+        assert on == {s: s == name for s in ("f1", "f2", "f3", "f4")}
 
 
 def test_keep_out_discs_leave_the_region_like_objects():
@@ -239,12 +240,11 @@ name = "f1"
 close_steps = 2
 pull_steps = 2
 [[scenario]]
-name = "f3"
+name = "f4"
 object_x = 37.0
 diameter = 10.0
-soft = true
 delta_x = 16.0
-objective = "energy_pull"
+objective = "pull"
 close_steps = 2
 pull_steps = 2
 """
@@ -268,9 +268,9 @@ def test_grasp_run_through_the_cli_writes_plots_and_resumes_bit_identically(tmp_
     assert len(res["generations"]) == 3 and front is not None
     n_front = front["objectives"].shape[0]
     assert front["objectives"].shape == (n_front, 2) and n_front >= 1
-    assert list(front["mesh"]["objective_names"]) == ["f1", "f3"]
+    assert list(front["mesh"]["objective_names"]) == ["f1", "f4"]
     assert front["extras"]["status"].shape == (n_front, 2)
-    hist = front["extras"]["histories"]["f3"]
+    hist = front["extras"]["histories"]["f4"]
     assert hist["pull_force"].shape == (n_front, 4)
     assert hist["reactions"].shape == (n_front, 4, 2, 2)
     ckpt = Checkpointer(out / "checkpoints")

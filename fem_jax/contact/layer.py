@@ -2,10 +2,10 @@
 
 A scene's :class:`~fem_jax.contact.ContactModel` becomes: the terms of the incremental
 potential (the rigid-obstacle term on the body; with a deformable object, its elastic energy
-and the body-object contact term, the body's own terms acting on the first block of ``u``; with self-contact, the barrier between
-the body's own segments),
-the DOF layout (``u = [u_body, u_object]``), the linear solver (the body's block Cholesky, or
-PCG over both bodies), the per-design contact data, the start-configuration check, the lagged
+and the body-object contact term, the body's own terms acting on the first block of ``u``;
+with self-contact, the barrier between the body's own segments), the DOF layout
+(``u = [u_body, u_object]``), the linear solver (the body's block Cholesky, or PCG over the
+coupling blocks), the per-design contact data, the start-configuration check, the lagged
 friction update and the per-step outputs.
 """
 

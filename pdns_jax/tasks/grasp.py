@@ -144,9 +144,8 @@ def _check_scenario(i, s, setup) -> None:
         raise ConfigError(f"{where}.soft: a soft object needs contact = true")
     if s.soft and s.inertia:
         raise ConfigError(f"{where}.inertia: inertia with a soft object is not supported")
-    if s.self_contact:
-        raise ConfigError(f"{where}.self_contact: self-contact of the gripper is not "
-                          "implemented; set it to false")
+    if s.self_contact and not s.contact:
+        raise ConfigError(f"{where}.self_contact: self-contact needs contact = true")
 
 
 def _check_polygon(where, s, box) -> None:
@@ -190,12 +189,12 @@ def build_scenario(spec, setup, mesh: StructuredMesh, material: Material) -> Sce
             obj = Material(E=spec.object_E, nu=spec.object_nu, thickness=material.thickness)
             obstacle = SoftDisc(centre, radius, obj, n_radial=setup.soft_radial, mu=mu)
             contact = ContactModel((wall,), dhat_rel=setup.dhat_rel, soft=obstacle,
-                                   self_contact=setup.self_contact)
+                                   self_contact=spec.self_contact)
         else:
             obstacle = (Polygon(polygon_outline(spec), mu=mu) if spec.object == "polygon"
                         else Disc(centre, radius, mu=mu))
             contact = ContactModel((wall, obstacle), dhat_rel=setup.dhat_rel,
-                                   self_contact=setup.self_contact)
+                                   self_contact=spec.self_contact)
     newton = NewtonConfig(max_iters=spec.newton_iters, rtol=setup.newton_rtol)
     scene = Scene(mesh, dirichlet, pad_of_dof, 2, material, inertia=spec.inertia,
                   dt=spec.duration / n, newton=newton, contact=contact)
