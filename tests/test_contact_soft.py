@@ -153,3 +153,45 @@ def test_pair_capacity_overflow_is_a_status():
     assert int(hist.status) == NewtonStatus.CAPACITY_EXCEEDED
     k = int(hist.failed_step)
     assert int(hist.contact.pair_overflow[k]) > 0
+
+
+def test_compacted_pairs_give_the_energy_of_all_pairs():
+    """A block pressed to within dhat of the soft disc, with a lagged friction state: the
+    energy and gradient over the compacted pairs equal the sum over all 16 x 32 segment pairs
+    (the pair arithmetic broadcast over ``[S1, S2]``), and the step filter's candidates miss
+    no pair a random step brings into contact (the step is safe)."""
+    mesh = StructuredMesh(16, 6, 8.0, 3.0, -4.0, 0.0)
+    disc = SoftDisc((0.0, -5.025), 5.0, SOFT, n_radial=8, mu=0.5)
+    model = ContactModel((FAR_WALL,), soft=disc)
+    layer = ContactLayer.create(mesh, model, BODY)
+    term = layer.soft
+    n1, n2 = mesh.n_dofs, disc.mesh.n_dofs
+    rng = np.random.default_rng(0)
+    u = np.zeros(n1 + n2)
+    u[1:n1:2] = -0.03 + rng.normal(0.0, 0.005, n1 // 2)
+    u[n1:] = rng.normal(0.0, 0.003, n2)
+    u = jnp.asarray(u)
+    data = layer.init_data(jnp.ones(mesh.shape), jnp.zeros(n1 + n2), jnp.float64)[0]
+    data["contact"]["kappa"] = jnp.asarray(300.0)
+    data = layer.lagged(0.9 * u, data)
+    data["contact"]["u_ref"] = 0.8 * u
+
+    def dense(x):
+        c, s = data["contact"], data["soft"]
+        len_g, len_o, mask = term._lengths_mask(c)
+        return jnp.sum(term._core(term._points(x, c), term._points(c["u_ref"], c), len_g, len_o,
+                                  mask, c["kappa"], s["lam"], s["beta"], s["tangent"]))
+
+    n_pairs = int(term._pairs(u, data)[3])
+    assert 4 <= n_pairs <= term.pair_capacity
+    np.testing.assert_allclose(float(jax.jit(term.energy)(u, data)), float(jax.jit(dense)(u)),
+                               rtol=1e-12)
+    g, g_ref = (np.asarray(jax.jit(jax.grad(f))(u)) for f in
+                (lambda x: term.energy(x, data), dense))
+    np.testing.assert_allclose(g, g_ref, rtol=0, atol=1e-12 * np.abs(g_ref).max())
+    for seed in range(5):
+        du = jnp.asarray(np.random.default_rng(seed).normal(0.0, 0.05, n1 + n2))
+        alpha = float(jax.jit(term.max_step)(u, du, data))
+        assert 0 < alpha <= 1
+        d2 = jax.jit(term._distances)(u + alpha * du, data["contact"])
+        assert float(jnp.min(d2)) > 0

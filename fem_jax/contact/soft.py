@@ -10,10 +10,16 @@ is held (``u_x = 0``), so the object stays in place while the body pulls.
 and the object's outline: for every (body segment, object segment) pair, the two body end
 points against the object segment and the two object end points against the body segment, each
 weighted by half its segment's rest length times the thickness (the same surface integral as
-the rigid pairs of :mod:`fem_jax.contact.term`). Energies and the collision check run over all
-pairs; Hessians (16 x 16, projected to PSD, as IPC does) are built for the ``pair_capacity``
-closest segment pairs only. Active pairs beyond that get no Hessian at all (``overflow`` counts
-them; the simulator reports a step that ends with any as ``CAPACITY_EXCEEDED``).
+the rigid pairs of :mod:`fem_jax.contact.term`).
+
+Pairs that carry energy (within ``dhat``, or holding lagged friction) are found at every
+evaluation without computing every pair's distance: a box test over all segment pairs (bounding
+boxes grown by ``dhat``) compacted into ``_BOX_SLOTS x pair_capacity`` slots, then the exact
+test on those, compacted into ``pair_capacity`` slots. Energy, gradient and the Hessians (16 x
+16, projected to PSD, as IPC does) run over those pairs, so they are exact unless more pairs
+carry energy than there are slots (``overflow`` counts them; the simulator reports a step that
+ends with any as ``CAPACITY_EXCEEDED``). The step filter runs additive CCD on the pairs whose
+boxes swept over the step overlap (the step halved until they fit).
 """
 
 from __future__ import annotations
@@ -34,6 +40,8 @@ from fem_jax.mesh import StructuredMesh
 from fem_jax.potential import CoupledHessian
 
 __all__ = ["SoftDisc", "SoftContactTerm"]
+
+_BOX_SLOTS = 4  # box-test candidates per energy-carrying pair slot
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -225,11 +233,68 @@ class SoftContactTerm:
 
     # --- the term protocol -----------------------------------------------------------------
 
-    def energy(self, u, data):
+    def _boxes(self, u, c, du=None):
+        """Bounding boxes ``(body lo, hi [S1, 2], object lo, hi [S2, 2])`` of the segments at
+        ``u``, or swept from ``u`` to ``u + du``."""
+        ga, gb, oa, ob = self._points(u, c)
+        body, obj = [ga[:, 0], gb[:, 0]], [oa[0], ob[0]]
+        if du is not None:
+            ma, mb, na, nb = self._points(u + du, c)
+            body, obj = body + [ma[:, 0], mb[:, 0]], obj + [na[0], nb[0]]
+        body, obj = jnp.stack(body), jnp.stack(obj)
+        return body.min(0), body.max(0), obj.min(0), obj.max(0)
+
+    def _box_pairs(self, boxes, c, grow, extra=None):
+        """Segment pairs whose boxes come within ``grow`` (or flagged in ``extra [S1, S2]``),
+        compacted: ``(i, j, valid [slots], count)``."""
+        blo, bhi, olo, ohi = boxes
+        near = c["mask"][:, None]
+        for k in range(2):
+            near = near & (blo[:, None, k] - grow <= ohi[None, :, k]) & (
+                olo[None, :, k] - grow <= bhi[:, None, k])
+        if extra is not None:
+            near = near | extra
+        slots = min(_BOX_SLOTS * self.pair_capacity, near.size)
+        count = jnp.sum(near).astype(jnp.int32)
+        (flat,) = jnp.nonzero(near.reshape(-1), size=slots, fill_value=0)
+        i, j = jnp.divmod(flat, self.n_obj_segments)
+        return i, j, jnp.arange(slots) < count, count
+
+    def _gather_points(self, u, c, i, j):
+        """End points of the segment pairs ``(i, j)`` at ``u``: four arrays ``[P, 2]``."""
+        ga, gb, oa, ob = self._points(u, c)
+        return ga[i, 0], gb[i, 0], oa[0, j], ob[0, j]
+
+    def _pairs(self, u, data):
+        """The segment pairs that carry energy at ``u`` (within dhat, or holding lagged
+        friction: a pair that separates keeps its lagged friction force for the rest of the
+        load step), compacted: ``(i, j, valid [pair_capacity], count)``."""
+        c = data["contact"]
+        lagged = None
+        if self.frictional:
+            lagged = jnp.any(data["soft"]["lam"] > 0, axis=-1) & c["mask"][:, None]
+        i, j, valid, n_box = self._box_pairs(self._boxes(u, c), c, self.dhat, lagged)
+        d2 = jnp.min(self._sq(*self._gather_points(u, c, i, j)), axis=-1)
+        needed = valid & (d2 < self.dhat ** 2)
+        if lagged is not None:
+            needed = needed | (valid & lagged[i, j])
+        n = jnp.sum(needed).astype(jnp.int32)
+        (k,) = jnp.nonzero(needed, size=self.pair_capacity, fill_value=0)
+        missed = jnp.maximum(n_box - valid.shape[0], 0)  # box candidates beyond their slots
+        return i[k], j[k], jnp.arange(self.pair_capacity) < n, n + missed
+
+    def _pair_args(self, data, i, j):
+        """Per-pair lengths and lagged friction state of the pairs ``(i, j)``."""
         c, s = data["contact"], data["soft"]
-        len_g, len_o, mask = self._lengths_mask(c)
-        e = self._core(self._points(u, c), self._points(c["u_ref"], c), len_g, len_o, mask,
-                       c["kappa"], s["lam"], s["beta"], s["tangent"])
+        return (c["length"][i], jnp.asarray(self.obj_length)[j], s["lam"][i, j],
+                s["beta"][i, j], s["tangent"][i, j])
+
+    def energy(self, u, data):
+        c = data["contact"]
+        i, j, valid, _ = self._pairs(u, data)
+        len_g, len_o, lam, beta, tang = self._pair_args(data, i, j)
+        e = self._core(self._gather_points(u, c, i, j), self._gather_points(c["u_ref"], c, i, j),
+                       len_g, len_o, valid, c["kappa"], lam, beta, tang)
         return jnp.sum(e)
 
     def _distances(self, u, c):
@@ -237,26 +302,10 @@ class SoftContactTerm:
         d2 = jnp.min(self._sq(*self._points(u, c)), axis=-1)
         return jnp.where(c["mask"][:, None], d2, jnp.inf)
 
-    def _needed(self, u, data):
-        """Squared pair distances ``[S1 * S2]`` and which pairs carry energy: within dhat, or
-        holding lagged friction (a pair that separates keeps its lagged friction force for the
-        rest of the load step, so it needs its Hessian too)."""
-        c = data["contact"]
-        d2 = self._distances(u, c).reshape(-1)
-        lagged = jnp.zeros_like(d2, bool)
-        if self.frictional:
-            lagged = jnp.any(data["soft"]["lam"] > 0, axis=-1).reshape(-1)
-        return d2, (d2 < self.dhat ** 2) | lagged
-
     def element_hessians(self, u, data):
-        """:class:`CoupledHessian` of the ``pair_capacity`` closest pairs that carry energy."""
+        """:class:`CoupledHessian` of the pairs that carry energy."""
         c, s = data["contact"], data["soft"]
-        n1, n2 = c["element"].shape[0], self.n_obj_segments
-        d2, needed = self._needed(u, data)
-        k = min(self.pair_capacity, n1 * n2)
-        _, idx = jax.lax.top_k(-jnp.where(needed, d2, jnp.inf), k)
-        i, j = jnp.divmod(idx, n2)
-        active = needed[idx]
+        i, j, active, _ = self._pairs(u, data)
         bd, od = self._dofs(c)
         dofs = jnp.concatenate([bd[i], od[j]], axis=1)  # [k, 16]
         eo = jnp.asarray(self.obj_element)[j]
@@ -281,29 +330,35 @@ class SoftContactTerm:
 
     def overflow(self, u, data):
         """Segment pairs that carry energy beyond ``pair_capacity`` (int32, 0 when all fit)."""
-        n_active = jnp.sum(self._needed(u, data)[1])
-        return jnp.maximum(n_active - self.pair_capacity, 0).astype(jnp.int32)
+        return jnp.maximum(self._pairs(u, data)[3] - self.pair_capacity, 0).astype(jnp.int32)
 
     def max_step(self, u, du, data):
-        """Additive CCD on every segment pair (relative motion bound: the largest end-point
-        motion of each segment, added)."""
+        """Additive CCD on the segment pairs whose boxes swept over the step overlap (the step
+        halved until they fit in their slots); relative motion bound: the largest end-point
+        motion of each segment, added."""
         c = data["contact"]
-        pts = self._points(u, c)
-        zero = self._points(jnp.zeros_like(du), c)
-        moved = self._points(du, c)
-        dpts = [m - z for m, z in zip(moved, zero, strict=True)]
+
+        def select(alpha):
+            return self._box_pairs(self._boxes(u, c, alpha * du), c, 0.0)
+
+        alpha = jax.lax.while_loop(lambda a: select(a)[3] > select(a)[2].shape[0],
+                                   lambda a: 0.5 * a, jnp.ones((), u.dtype))
+        i, j, valid, _ = select(alpha)
+        pts = self._gather_points(u, c, i, j)
+        dpts = [m - p for m, p in zip(self._gather_points(u + alpha * du, c, i, j), pts,
+                                      strict=True)]
         lg = jnp.maximum(jnp.linalg.norm(dpts[0], axis=-1), jnp.linalg.norm(dpts[1], axis=-1))
         lo = jnp.maximum(jnp.linalg.norm(dpts[2], axis=-1), jnp.linalg.norm(dpts[3], axis=-1))
-        lp = lg + lo  # [S1, S2]
+        lp = (lg + lo)[:, None]
 
-        def dist(t):
-            at = [p + t[..., None] * d for p, d in zip(pts, dpts, strict=True)]
-            d = jnp.sqrt(jnp.min(self._sq(*at), axis=-1))
-            return jnp.where(c["mask"][:, None], d, jnp.inf)
+        def dist(t):  # t [P, 1] -> distances [P, 1]
+            at = [p + t * d for p, d in zip(pts, dpts, strict=True)]
+            d = jnp.sqrt(jnp.min(self._sq(*at), axis=-1, keepdims=True))
+            return jnp.where(valid[:, None], d, jnp.inf)
 
         d0 = dist(jnp.zeros(lp.shape, u.dtype))
         t = _additive_ccd(dist, d0, lp, self.ccd_separation, self.ccd_iterations)
-        return jnp.minimum(jnp.min(t), 1.0).astype(u.dtype)
+        return (alpha * jnp.minimum(jnp.min(t), 1.0)).astype(u.dtype)
 
     # --- lagged friction and outputs --------------------------------------------------------
 
