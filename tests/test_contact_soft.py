@@ -189,9 +189,9 @@ def test_compacted_pairs_give_the_energy_of_all_pairs():
     g, g_ref = (np.asarray(jax.jit(jax.grad(f))(u)) for f in
                 (lambda x: term.energy(x, data), dense))
     np.testing.assert_allclose(g, g_ref, rtol=0, atol=1e-12 * np.abs(g_ref).max())
+    max_step, distances = jax.jit(term.max_step), jax.jit(term._distances)
     for seed in range(5):
         du = jnp.asarray(np.random.default_rng(seed).normal(0.0, 0.05, n1 + n2))
-        alpha = float(jax.jit(term.max_step)(u, du, data))
+        alpha = float(max_step(u, du, data))
         assert 0 < alpha <= 1
-        d2 = jax.jit(term._distances)(u + alpha * du, data["contact"])
-        assert float(jnp.min(d2)) > 0
+        assert float(jnp.min(distances(u + alpha * du, data["contact"]))) > 0
