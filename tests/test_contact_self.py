@@ -121,6 +121,13 @@ def test_self_pairs_beyond_capacity_are_counted():
     assert n_near > 2
     assert int(jax.jit(small.overflow)(u, data)) == n_near - 2
     assert int(jax.jit(full.overflow)(u, data)) == 0
+    # The step filter halves a step whose swept pairs do not fit, a bounded number of times:
+    # a step closing the slit returns (and much shorter than with room for every pair).
+    du = np.zeros(mesh.n_dofs)
+    du[1::2] = -0.5 * ((mesh.coords[:, 1] >= 3.0) & (mesh.coords[:, 0] >= 3.0))
+    a_small = float(jax.jit(small.max_step)(u, jnp.asarray(du), data))
+    a_full = float(jax.jit(full.max_step)(u, jnp.asarray(du), data))
+    assert 0 <= a_small < a_full <= 1
 
 
 def _rollers(mesh, top_dy):

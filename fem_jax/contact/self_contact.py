@@ -40,6 +40,7 @@ __all__ = ["SelfContactTerm"]
 
 _NEIGHBOUR_SLOTS = 64  # segments of its 3 x 3 broad-phase cells a segment is tested against
 _CELL_RANGE = 1 << 15  # cells per axis of the broad-phase key (clipped beyond)
+_MAX_HALVINGS = 30  # step halvings the step filter tries to fit its candidates
 
 
 def _cross(a, b):
@@ -201,8 +202,11 @@ class SelfContactTerm:
             hi = jnp.maximum(jnp.maximum(pa, pb), jnp.maximum(ea, eb))
             return self._select(lo, hi, c, 0.0)
 
-        alpha = jax.lax.while_loop(lambda a: select(a)[3] > self.capacity, lambda a: 0.5 * a,
-                                   jnp.ones((), u.dtype))
+        # Bounded: a configuration crowded even for a vanishing step is an overflow that the
+        # energy's own count reports (its boxes, grown by dhat, hold these).
+        alpha, _ = jax.lax.while_loop(
+            lambda s: (select(s[0])[3] > self.capacity) & (s[1] < _MAX_HALVINGS),
+            lambda s: (0.5 * s[0], s[1] + 1), (jnp.ones((), u.dtype), 0))
         i, j, valid, _ = select(alpha)
         moves = alpha * jnp.maximum(jnp.linalg.norm(da, axis=1), jnp.linalg.norm(db, axis=1))
         lp = (moves[i] + moves[j])[:, None]

@@ -42,6 +42,7 @@ from fem_jax.potential import CoupledHessian
 __all__ = ["SoftDisc", "SoftContactTerm"]
 
 _BOX_SLOTS = 4  # box-test candidates per energy-carrying pair slot
+_MAX_HALVINGS = 30  # step halvings the step filter tries to fit its candidates
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -341,8 +342,15 @@ class SoftContactTerm:
         def select(alpha):
             return self._box_pairs(self._boxes(u, c, alpha * du), c, 0.0)
 
-        alpha = jax.lax.while_loop(lambda a: select(a)[3] > select(a)[2].shape[0],
-                                   lambda a: 0.5 * a, jnp.ones((), u.dtype))
+        def crowded(state):
+            alpha, k = state
+            _, _, valid, count = select(alpha)
+            return (count > valid.shape[0]) & (k < _MAX_HALVINGS)
+
+        # Bounded: a configuration crowded even for a vanishing step is an overflow that the
+        # energy's own count reports (its boxes, grown by dhat, hold these).
+        alpha, _ = jax.lax.while_loop(crowded, lambda s: (0.5 * s[0], s[1] + 1),
+                                      (jnp.ones((), u.dtype), 0))
         i, j, valid, _ = select(alpha)
         pts = self._gather_points(u, c, i, j)
         dpts = [m - p for m, p in zip(self._gather_points(u + alpha * du, c, i, j), pts,
