@@ -165,10 +165,10 @@ class ContactHistory(NamedTuple):
       kappa: ``[n_steps]`` barrier stiffness used in each step (N/mm^5).
       friction_updates: ``[n_steps]`` lagged-friction solves of each step.
       object_energy: ``[n_steps]`` strain energy of a deformable object (N mm; 0 if rigid).
-      pair_overflow: ``[n_steps]`` body-object segment pairs within dhat beyond
-        ``pair_capacity`` (they get no Hessian) plus body segment pairs within reach of each
-        other beyond ``self_capacity`` (they get no self-contact energy); a step that ends with
-        any is ``CAPACITY_EXCEEDED``; always 0 for rigid objects without self-contact.
+      pair_overflow: ``[n_steps]`` body-object segment pairs that carry energy beyond the
+        slots of ``pair_capacity``, plus body segment pairs within reach of each other beyond
+        ``self_capacity`` (both get no energy and no Hessian); a step that ends with any is
+        ``CAPACITY_EXCEEDED``; always 0 for rigid objects without self-contact.
       self_pairs: ``[n_steps]`` segment pairs of the body within dhat of each other (0 without
         self-contact).
       segments: int32, contact segments of the design.

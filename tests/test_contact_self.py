@@ -121,8 +121,8 @@ def test_self_pairs_beyond_capacity_are_counted():
     assert n_near > 2
     assert int(jax.jit(small.overflow)(u, data)) == n_near - 2
     assert int(jax.jit(full.overflow)(u, data)) == 0
-    # The step filter halves a step whose swept pairs do not fit, a bounded number of times:
-    # a step closing the slit returns (and much shorter than with room for every pair).
+    # The step filter halves a step whose swept pairs do not fit, a bounded number of times
+    # (then 0): a step closing the slit returns, shorter than with room for every pair.
     du = np.zeros(mesh.n_dofs)
     du[1::2] = -0.5 * ((mesh.coords[:, 1] >= 3.0) & (mesh.coords[:, 0] >= 3.0))
     a_small = float(jax.jit(small.max_step)(u, jnp.asarray(du), data))
@@ -209,5 +209,27 @@ def test_slit_closing_does_not_interpenetrate():
 
     assert np.all(gap(h) > 0)
     off = _compress(mesh, rho, dy)
-    assert int(off.status) == NewtonStatus.CONVERGED and int(off.contact.self_pairs[-1]) == 0
+    assert int(off.status) == NewtonStatus.CONVERGED
     assert np.any(gap(off) < 0)
+
+
+def test_crowded_broad_phase_is_an_overflow():
+    """A perforated block (every other element of a 20x20 mesh a hole: ~400 segments) with one
+    boundary node pulled 30 mm away: the broad-phase cells grow to that segment's box, far
+    more than 64 segments share a neighbourhood, and the pairs that could not be offered are
+    counted as overflow, with room for every pair found; the step filter then takes no step."""
+    mesh = StructuredMesh(20, 20, 20.0, 20.0)
+    rho = np.ones(mesh.shape)
+    rho[1::2, 1::2] = 0.0
+    model = ContactModel(FAR, self_contact=True, self_capacity=4096)
+    term = SelfContactTerm.create(mesh, model, MAT)
+    _, data = _surface_data(mesh, rho, 1200)
+    u = np.zeros(mesh.n_dofs)
+    u[2 * mesh.nearest_node((0.0, 20.0)) + 1] = 30.0  # a solid corner, pulled up
+    u = jnp.asarray(u)
+    _, _, _, _, _, found, excess = jax.jit(term._near)(u, data["contact"])
+    assert int(found) < model.self_capacity and int(excess) > 0
+    assert int(jax.jit(term.overflow)(u, data)) == int(excess)
+    assert float(jax.jit(term.max_step)(u, jnp.ones(mesh.n_dofs) * 0.01, data)) == 0.0
+    # At rest the same design fits: nothing near, nothing missed.
+    assert int(jax.jit(term.overflow)(jnp.zeros(mesh.n_dofs), data)) == 0

@@ -94,9 +94,10 @@ class SelfContactTerm:
         Broad phase on a uniform grid of cells as large as the largest box plus ``grow``: two
         such boxes can only meet if their lower corners lie in the same or adjacent cells, so
         each segment is tested against the first ``_NEIGHBOUR_SLOTS`` segments of its 3 x 3
-        cells, found by sorting the cell keys. Returns ``(i, j, valid [capacity], count)``;
-        ``count`` adds the segments a crowded neighbourhood could not offer, so overflow is
-        never silent.
+        cells, found by sorting the cell keys. Returns ``(i, j, valid [capacity], found,
+        excess)``: ``found`` pairs met the test, ``excess`` is how many are not represented (found
+        beyond ``capacity``, plus every segment a crowded neighbourhood could not offer), so an
+        incomplete selection is never silent.
         """
         s, k = lo.shape[0], _NEIGHBOUR_SLOTS
         mask = c["mask"]
@@ -130,10 +131,10 @@ class SelfContactTerm:
             for b in range(2):
                 near = near & (nodes[:, None, a] != nodes[j, b])
         missed = jnp.sum(jnp.where(mask, jnp.maximum(end[:, -1] - k, 0), 0))
-        found = jnp.sum(near)
+        found = jnp.sum(near).astype(jnp.int32)
         (flat,) = jnp.nonzero(near.reshape(-1), size=self.capacity, fill_value=0)
-        return (flat // k, j.reshape(-1)[flat], jnp.arange(self.capacity) < found,
-                (found + missed).astype(jnp.int32))
+        excess = (jnp.maximum(found - self.capacity, 0) + missed).astype(jnp.int32)
+        return flat // k, j.reshape(-1)[flat], jnp.arange(self.capacity) < found, found, excess
 
     def _near(self, u, c):
         pa, pb = self._ends(u, c)
@@ -157,7 +158,7 @@ class SelfContactTerm:
 
     def energy(self, u, data):
         c = data["contact"]
-        pa, pb, i, j, valid, _ = self._near(u, c)
+        pa, pb, i, j, valid, _, _ = self._near(u, c)
         return jnp.sum(self._pair_energy(pa[i], pb[i], pa[j], pb[j], c["length"][i],
                                          c["length"][j], valid, c["kappa"]))
 
@@ -165,7 +166,7 @@ class SelfContactTerm:
         """:class:`CoupledHessian` of the candidate pairs (PSD per pair unless ``project`` is
         false)."""
         c = data["contact"]
-        _, _, i, j, valid, _ = self._near(u, c)
+        _, _, i, j, valid, _, _ = self._near(u, c)
         ed = jnp.asarray(self.mesh.element_dofs)[c["element"]]
         dofs = jnp.concatenate([ed[i], ed[j]], axis=1)  # [P, 16]
         ei, ej = c["element"][i], c["element"][j]
@@ -190,7 +191,8 @@ class SelfContactTerm:
 
     def max_step(self, u, du, data):
         """Additive CCD on the pairs whose boxes swept over the step overlap; the step is
-        halved first until they fit in ``capacity``."""
+        halved first until they fit in ``capacity`` (0 if they never do: a crowded state, which
+        the energy's own count reports as overflow)."""
         c = data["contact"]
         pa, pb = self._ends(u, c)
         qa, qb = self._ends(u + du, c)
@@ -202,12 +204,10 @@ class SelfContactTerm:
             hi = jnp.maximum(jnp.maximum(pa, pb), jnp.maximum(ea, eb))
             return self._select(lo, hi, c, 0.0)
 
-        # Bounded: a configuration crowded even for a vanishing step is an overflow that the
-        # energy's own count reports (its boxes, grown by dhat, hold these).
         alpha, _ = jax.lax.while_loop(
-            lambda s: (select(s[0])[3] > self.capacity) & (s[1] < _MAX_HALVINGS),
+            lambda s: (select(s[0])[4] > 0) & (s[1] < _MAX_HALVINGS),
             lambda s: (0.5 * s[0], s[1] + 1), (jnp.ones((), u.dtype), 0))
-        i, j, valid, _ = select(alpha)
+        i, j, valid, _, excess = select(alpha)
         moves = alpha * jnp.maximum(jnp.linalg.norm(da, axis=1), jnp.linalg.norm(db, axis=1))
         lp = (moves[i] + moves[j])[:, None]
 
@@ -220,19 +220,21 @@ class SelfContactTerm:
 
         d0 = dist(jnp.zeros((self.capacity, 1), u.dtype))
         t = _additive_ccd(dist, d0, lp, self.ccd_separation, self.ccd_iterations)
-        return (alpha * jnp.minimum(jnp.min(t), 1.0)).astype(u.dtype)
+        safe = alpha * jnp.minimum(jnp.min(t), 1.0)
+        return jnp.where(excess > 0, 0.0, safe).astype(u.dtype)
 
     # --- checks and outputs ----------------------------------------------------------------
 
     def overflow(self, u, data):
-        """Segment pairs within reach of each other beyond ``capacity`` (int32)."""
-        count = self._near(u, data["contact"])[5]
-        return jnp.maximum(count - self.capacity, 0).astype(jnp.int32)
+        """Segment pairs within reach of each other that the selection cannot hold: beyond
+        ``capacity``, plus segments a crowded broad-phase neighbourhood could not offer
+        (int32, 0 when the energy is complete)."""
+        return self._near(u, data["contact"])[6]
 
     def min_distance(self, u, c):
         """Smallest distance (mm) of any candidate pair, ``inf`` when none is within ``dhat``;
         0 where two segments cross."""
-        pa, pb, i, j, valid, _ = self._near(u, c)
+        pa, pb, i, j, valid, _, _ = self._near(u, c)
         ga, gb, oa, ob = pa[i], pb[i], pa[j], pb[j]
         d = jnp.sqrt(jnp.min(self._sq(ga, gb, oa, ob), axis=-1))
         d = jnp.where(_segments_cross(ga, gb, oa, ob), 0.0, d)
@@ -240,6 +242,6 @@ class SelfContactTerm:
 
     def active_pairs(self, u, c):
         """Candidate segment pairs with a point-segment pair within ``dhat`` (int32)."""
-        pa, pb, i, j, valid, _ = self._near(u, c)
+        pa, pb, i, j, valid, _, _ = self._near(u, c)
         d2 = jnp.min(self._sq(pa[i], pb[i], pa[j], pb[j]), axis=-1)
         return jnp.sum(valid & (d2 < self.dhat ** 2)).astype(jnp.int32)

@@ -269,7 +269,9 @@ class SoftContactTerm:
     def _pairs(self, u, data):
         """The segment pairs that carry energy at ``u`` (within dhat, or holding lagged
         friction: a pair that separates keeps its lagged friction force for the rest of the
-        load step), compacted: ``(i, j, valid [pair_capacity], count)``."""
+        load step), compacted: ``(i, j, valid [pair_capacity], count, excess)``; ``excess``
+        counts those the slots cannot hold, and every box candidate beyond the box slots (never
+        tested exactly), so an incomplete selection is never silent."""
         c = data["contact"]
         lagged = None
         if self.frictional:
@@ -281,8 +283,8 @@ class SoftContactTerm:
             needed = needed | (valid & lagged[i, j])
         n = jnp.sum(needed).astype(jnp.int32)
         (k,) = jnp.nonzero(needed, size=self.pair_capacity, fill_value=0)
-        missed = jnp.maximum(n_box - valid.shape[0], 0)  # box candidates beyond their slots
-        return i[k], j[k], jnp.arange(self.pair_capacity) < n, n + missed
+        excess = jnp.maximum(n - self.pair_capacity, 0) + jnp.maximum(n_box - valid.shape[0], 0)
+        return i[k], j[k], jnp.arange(self.pair_capacity) < n, n, excess.astype(jnp.int32)
 
     def _pair_args(self, data, i, j):
         """Per-pair lengths and lagged friction state of the pairs ``(i, j)``."""
@@ -292,7 +294,7 @@ class SoftContactTerm:
 
     def energy(self, u, data):
         c = data["contact"]
-        i, j, valid, _ = self._pairs(u, data)
+        i, j, valid, _, _ = self._pairs(u, data)
         len_g, len_o, lam, beta, tang = self._pair_args(data, i, j)
         e = self._core(self._gather_points(u, c, i, j), self._gather_points(c["u_ref"], c, i, j),
                        len_g, len_o, valid, c["kappa"], lam, beta, tang)
@@ -306,7 +308,7 @@ class SoftContactTerm:
     def element_hessians(self, u, data):
         """:class:`CoupledHessian` of the pairs that carry energy."""
         c, s = data["contact"], data["soft"]
-        i, j, active, _ = self._pairs(u, data)
+        i, j, active, _, _ = self._pairs(u, data)
         bd, od = self._dofs(c)
         dofs = jnp.concatenate([bd[i], od[j]], axis=1)  # [k, 16]
         eo = jnp.asarray(self.obj_element)[j]
@@ -330,13 +332,15 @@ class SoftContactTerm:
         return CoupledHessian(jnp.zeros((n_el, 8, 8), u.dtype), contact, pairs, dofs)
 
     def overflow(self, u, data):
-        """Segment pairs that carry energy beyond ``pair_capacity`` (int32, 0 when all fit)."""
-        return jnp.maximum(self._pairs(u, data)[3] - self.pair_capacity, 0).astype(jnp.int32)
+        """Segment pairs that carry energy and that the selection cannot hold (int32, 0 when
+        all fit)."""
+        return self._pairs(u, data)[4]
 
     def max_step(self, u, du, data):
         """Additive CCD on the segment pairs whose boxes swept over the step overlap (the step
-        halved until they fit in their slots); relative motion bound: the largest end-point
-        motion of each segment, added."""
+        halved until they fit in their slots; 0 if they never do, a crowded state that the
+        energy's own count reports); relative motion bound: the largest end-point motion of
+        each segment, added."""
         c = data["contact"]
 
         def select(alpha):
@@ -347,11 +351,9 @@ class SoftContactTerm:
             _, _, valid, count = select(alpha)
             return (count > valid.shape[0]) & (k < _MAX_HALVINGS)
 
-        # Bounded: a configuration crowded even for a vanishing step is an overflow that the
-        # energy's own count reports (its boxes, grown by dhat, hold these).
         alpha, _ = jax.lax.while_loop(crowded, lambda s: (0.5 * s[0], s[1] + 1),
                                       (jnp.ones((), u.dtype), 0))
-        i, j, valid, _ = select(alpha)
+        i, j, valid, count = select(alpha)
         pts = self._gather_points(u, c, i, j)
         dpts = [m - p for m, p in zip(self._gather_points(u + alpha * du, c, i, j), pts,
                                       strict=True)]
@@ -366,7 +368,8 @@ class SoftContactTerm:
 
         d0 = dist(jnp.zeros(lp.shape, u.dtype))
         t = _additive_ccd(dist, d0, lp, self.ccd_separation, self.ccd_iterations)
-        return (alpha * jnp.minimum(jnp.min(t), 1.0)).astype(u.dtype)
+        safe = alpha * jnp.minimum(jnp.min(t), 1.0)
+        return jnp.where(count > valid.shape[0], 0.0, safe).astype(u.dtype)
 
     # --- lagged friction and outputs --------------------------------------------------------
 
