@@ -18,8 +18,8 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-__all__ = ["barrier", "point_segment_sq_distance", "segment_parameter", "friction_f0",
-           "friction_f1"]
+__all__ = ["barrier", "point_segment_sq_distance", "segment_pair_sq_distances",
+           "segment_parameter", "friction_f0", "friction_f1"]
 
 
 def barrier(x, xh):
@@ -49,6 +49,16 @@ def point_segment_sq_distance(p, a, b):
     t = segment_parameter(p, a, b)[..., None]
     r = p - (a + t * (b - a))
     return jnp.sum(r * r, axis=-1)
+
+
+def segment_pair_sq_distances(ga, gb, oa, ob):
+    """Squared distances (mm^2) of the four point-segment pairs of segments ``[ga, gb]`` and
+    ``[oa, ob]`` (ends of the first against the second, then the reverse), ``[..., 4]``
+    (broadcasting)."""
+    return jnp.stack([point_segment_sq_distance(ga, oa, ob),
+                      point_segment_sq_distance(gb, oa, ob),
+                      point_segment_sq_distance(oa, ga, gb),
+                      point_segment_sq_distance(ob, ga, gb)], axis=-1)
 
 
 def friction_f0(y, eps):

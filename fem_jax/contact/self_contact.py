@@ -30,7 +30,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from fem_jax.contact.barrier import barrier, point_segment_sq_distance
+from fem_jax.contact.barrier import barrier, segment_pair_sq_distances
 from fem_jax.contact.term import _additive_ccd
 from fem_jax.hyperelastic import project_psd
 from fem_jax.mesh import StructuredMesh
@@ -140,13 +140,7 @@ class SelfContactTerm:
         pa, pb = self._ends(u, c)
         return (pa, pb, *self._select(jnp.minimum(pa, pb), jnp.maximum(pa, pb), c, self.dhat))
 
-    @staticmethod
-    def _sq(ga, gb, oa, ob):
-        """Squared distances of a segment pair's four point-segment pairs ``[..., 4]``."""
-        return jnp.stack([point_segment_sq_distance(ga, oa, ob),
-                          point_segment_sq_distance(gb, oa, ob),
-                          point_segment_sq_distance(oa, ga, gb),
-                          point_segment_sq_distance(ob, ga, gb)], axis=-1)
+    _sq = staticmethod(segment_pair_sq_distances)
 
     def _pair_energy(self, ga, gb, oa, ob, len_i, len_j, valid, kappa):
         xh = self.dhat ** 2

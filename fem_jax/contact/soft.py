@@ -31,7 +31,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from fem_jax.contact.barrier import barrier, friction_f0, point_segment_sq_distance
+from fem_jax.contact.barrier import barrier, friction_f0, segment_pair_sq_distances
 from fem_jax.contact.barrier import segment_parameter as _param
 from fem_jax.contact.term import _additive_ccd, _dbarrier_dx
 from fem_jax.hyperelastic import project_psd
@@ -114,10 +114,6 @@ class SoftDisc:
         return (jnp.sum((p - c) ** 2) < self.radius ** 2) & (p[1] >= self.centre[1])
 
 
-def _ps(p, a, b):
-    return point_segment_sq_distance(p, a, b)
-
-
 @dataclasses.dataclass(frozen=True, eq=False)
 class SoftContactTerm:
     """Barrier and lagged friction between the body (first in ``u``) and a :class:`SoftDisc`.
@@ -197,13 +193,7 @@ class SoftContactTerm:
         xo = jnp.asarray(self.obj_coords, uu.dtype)[eo] + uu[8:].reshape(4, 2)
         return xb[lg[0]], xb[lg[1]], xo[lo[0]], xo[lo[1]]
 
-    @staticmethod
-    def _sq(ga, gb, oa, ob):
-        """Squared distances of the four pairs ``[..., 4]`` (broadcasting)."""
-        return jnp.stack([point_segment_sq_distance(ga, oa, ob),
-                          point_segment_sq_distance(gb, oa, ob),
-                          point_segment_sq_distance(oa, ga, gb),
-                          point_segment_sq_distance(ob, ga, gb)], axis=-1)
+    _sq = staticmethod(segment_pair_sq_distances)
 
     def _weights(self, len_g, len_o):
         len_g, len_o = jnp.broadcast_arrays(len_g, len_o)
