@@ -318,7 +318,7 @@ def contact_run(settings):
     rho = jnp.asarray(fin_ray_finger(mesh))
     opts = dict(settings)
     steps, dhat = opts.pop("steps"), opts.pop("dhat_rel")
-    scene, path = grasp_scene(mesh, steps, "rigid", dhat, **opts)
+    scene, path, _ = grasp_scene(mesh, steps, "rigid", dhat, **opts)
     hist, t_first, t_warm = _timed(jax.jit(make_simulator(scene)), rho, path)
     assert int(hist.status) == 0, int(hist.status)
     press = float(jnp.linalg.norm(hist.contact.force_normal[steps[0] - 1]))

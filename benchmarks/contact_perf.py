@@ -6,7 +6,9 @@ the design domain [0, 50] x [-18, 8] (0.5 mm elements, 5200 elements), plane str
 nu = 0.45, 20 mm thick. Pads: F at (0, 8) fixed, S at (0, -6) closing by ``delta_y`` towards the
 symmetry plane y = -18, then both pulled by ``delta_x`` along -x. Obstacles: the frictionless
 symmetry wall and the disc (centre (28, -18), diameter 35, mu = 0.5), rigid or soft (E/3 on
-its own mapped half-disc mesh, ``--radial`` elements across the radius).
+its own mapped half-disc mesh, ``--radial`` elements across the radius). Case ``rigid+moving``
+is the same grasp seen from the finger: after the closure the pads hold and the rigid disc
+follows a prescribed motion of ``delta_x`` along +x (``ContactModel.moving``).
 
 Prints per case: compile time, warm run time, Newton iterations, time per Newton iteration
 (contact / no contact), contact force and pull force histories (to compare with SPEC's trial:
@@ -16,7 +18,7 @@ and batched throughput.
 Usage::
 
     PYTHONPATH=. python benchmarks/contact_perf.py [--steps 10,10] [--batch 4] [--dhat 0.1] \
-        [--cases none,rigid,soft,rigid+self] [--radial 16]
+        [--cases none,rigid,soft,rigid+self,rigid+moving] [--radial 16]
 """
 
 from __future__ import annotations
@@ -68,8 +70,12 @@ def fin_ray_finger(mesh):
 
 def grasp_scene(mesh, steps, contact, dhat_rel, radial=16, delta_y=5.0, delta_x=10.0,
                 **options):
-    """``contact``: ``None``, ``"rigid"`` or ``"soft"``, with ``"+self"`` for self-contact;
-    ``options`` go to ContactModel."""
+    """``contact``: ``None``, ``"rigid"`` or ``"soft"``, with ``"+self"`` for self-contact, or
+    ``"rigid+moving"``; ``options`` go to ContactModel. Returns ``(scene, path, pose_path)``,
+    ``pose_path`` ``None`` unless the disc moves."""
+    moving = contact == "rigid+moving"
+    if moving:
+        contact, options = "rigid", dict(options, moving=(1,))
     if contact is not None and contact.endswith("+self"):
         contact, options = contact[: -len("+self")], dict(options, self_contact=True)
     n_close, n_pull = steps
@@ -77,7 +83,12 @@ def grasp_scene(mesh, steps, contact, dhat_rel, radial=16, delta_y=5.0, delta_x=
     tr = np.zeros((n, 2, 2))
     s = np.arange(1, n + 1)
     tr[:, 1, 1] = -delta_y * np.minimum(s / n_close, 1.0)
-    tr[:, :, 0] = -delta_x * np.clip((s - n_close) / max(n_pull, 1), 0.0, 1.0)[:, None]
+    pull = delta_x * np.clip((s - n_close) / max(n_pull, 1), 0.0, 1.0)
+    poses = None
+    if moving:  # the disc moves away instead of the finger
+        poses = jnp.asarray(np.stack([pull, 0.0 * pull, 0.0 * pull], axis=1)[:, None])
+    else:
+        tr[:, :, 0] = -pull[:, None]
     pads = [mesh.nodes_near(F_NODE, 1.0), mesh.nodes_near(S_NODE, 1.0)]
     dirichlet, pad, path = pad_dirichlet(mesh, pads, tr)
     wall = Wall((0.0, 1.0), DOMAIN[2])
@@ -88,7 +99,7 @@ def grasp_scene(mesh, steps, contact, dhat_rel, radial=16, delta_y=5.0, delta_x=
     elif contact == "soft":
         soft = SoftDisc(DISC[:2], DISC[2], Material(E=0.5), n_radial=radial, mu=0.5)
         model = ContactModel((wall,), dhat_rel=dhat_rel, soft=soft, **options)
-    return Scene(mesh, dirichlet, pad, 2, Material(), contact=model), jnp.asarray(path)
+    return Scene(mesh, dirichlet, pad, 2, Material(), contact=model), jnp.asarray(path), poses
 
 
 def contact_scaling(mesh, rho, capacities, repeats=5):
@@ -141,9 +152,10 @@ def main():
         contact_scaling(mesh, rho, [int(c) for c in args.scaling.split(",")])
     results = {}
     for contact in [c for c in args.cases.split(",") if c]:
-        scene, path = grasp_scene(mesh, steps, None if contact == "none" else contact,
-                                  args.dhat, args.radial)
-        sim = jax.jit(make_simulator(scene))
+        scene, path, poses = grasp_scene(mesh, steps, None if contact == "none" else contact,
+                                         args.dhat, args.radial)
+        simulate = make_simulator(scene)
+        sim = jax.jit(lambda r, p, f=simulate, q=poses: f(r, p, pose_path=q))
         hist, t_first, t_warm = _timed(sim, rho, path)
         iters = int(np.sum(hist.iterations))
         results[contact] = t_warm / iters
@@ -157,7 +169,8 @@ def main():
                   "  obj_energy_Nmm  self_pairs")
             for k in range(path.shape[0]):
                 dy = -float(path[k, 2 * scene.mesh.nearest_node(S_NODE) + 1])
-                dx = -float(path[k, 2 * scene.mesh.nearest_node(S_NODE)])
+                dx = -float(path[k, 2 * scene.mesh.nearest_node(S_NODE)]) if poses is None \
+                    else float(poses[k, 0, 0])
                 fn = float(jnp.linalg.norm(c.force_normal[k]))
                 pull = -float(jnp.sum(hist.reactions[k, :, 0]))
                 print(f"  {k:4d} {dy:8.2f} {dx:8.2f} {fn:10.3f} {pull:7.3f} "

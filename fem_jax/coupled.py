@@ -4,7 +4,9 @@ The body of the design (on the structured background mesh) and a deformable obje
 mapped structured mesh) share one displacement vector ``u = [u_body (n1), u_object (n2)]``
 (mm). Their elements are numbered body first, so element matrices are ``[n_el1 + n_el2, 8,
 8]``; contact between the bodies adds 16 x 16 coupling blocks
-(:class:`~fem_jax.potential.CoupledHessian`).
+(:class:`~fem_jax.potential.CoupledHessian`). Rigid obstacles that follow a prescribed motion
+append their poses to ``u`` (:class:`WithPoses`): DOFs in no element, always held, coupled to
+the body by contact blocks.
 
 Linear solve (:func:`coupled_solve`): preconditioned conjugate gradients on the eliminated
 system, preconditioned by each body's own exact block-Cholesky factorisation (the element
@@ -27,7 +29,7 @@ from fem_jax.mesh import StructuredMesh
 from fem_jax.potential import CoupledHessian
 from fem_jax.solvers import SolveStatus, matvec, spd_apply, spd_factor
 
-__all__ = ["TwoBodySystem", "OnBody", "coupled_solve"]
+__all__ = ["TwoBodySystem", "WithPoses", "OnBody", "coupled_solve"]
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -52,22 +54,45 @@ class TwoBodySystem:
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
-class OnBody:
-    """A one-body term acting on one body of a :class:`TwoBodySystem`.
+class WithPoses:
+    """A body's mesh or a :class:`TwoBodySystem`, then ``n_poses`` DOFs in no element (the
+    poses ``(tx, ty, theta)`` of moving rigid obstacles, always held). Stands in for the mesh
+    in Newton."""
 
-    The term sees ``u[dof_offset : dof_offset + n_dofs]`` and ``data`` with the keys in
-    ``rename`` mapped (e.g. ``{"densities": "object_densities"}``); its element Hessians are
-    placed at its body's element rows.
+    inner: object
+    n_poses: int
+
+    @property
+    def n_dofs(self) -> int:
+        return self.inner.n_dofs + self.n_poses
+
+    @property
+    def n_elements(self) -> int:
+        return self.inner.n_elements
+
+    @property
+    def element_dofs(self) -> np.ndarray:
+        return np.asarray(self.inner.element_dofs, np.int32)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class OnBody:
+    """A one-body term acting on body ``block`` (0: the design's, 1: the object's) of a
+    :class:`TwoBodySystem` or :class:`WithPoses` layout.
+
+    The term sees its body's slice of ``u`` and ``data`` with the keys in ``rename`` mapped
+    (e.g. ``{"densities": "object_densities"}``); its element Hessians are placed at its
+    body's element rows.
     """
 
     term: object
-    system: TwoBodySystem
-    first: bool
+    system: object
+    block: int
     rename: tuple = ()
 
     def _slice(self, u):
-        n1 = self.system.body.n_dofs
-        return u[:n1] if self.first else u[n1:]
+        mesh, d0, _ = _blocks(self.system)[self.block]
+        return u[d0: d0 + mesh.n_dofs]
 
     def _data(self, data):
         if not self.rename:
@@ -82,16 +107,16 @@ class OnBody:
 
     def element_hessians(self, u, data):
         ke = self.term.element_hessians(self._slice(u), self._data(data))
-        other = self.system.other if self.first else self.system.body
+        mesh, d0, e0 = _blocks(self.system)[self.block]
+        after = self.system.n_elements - e0 - mesh.n_elements
 
         def place(m):
-            pad = jnp.zeros((other.n_elements, 8, 8), m.dtype)
-            return jnp.concatenate([m, pad] if self.first else [pad, m])
+            return jnp.concatenate([jnp.zeros((e0, 8, 8), m.dtype), m,
+                                    jnp.zeros((after, 8, 8), m.dtype)])
 
         if isinstance(ke, CoupledHessian):  # a term coupling elements of this body
-            offset = 0 if self.first else self.system.body.n_dofs
             return CoupledHessian(place(ke.elements), place(ke.contact), ke.pairs,
-                                  ke.pair_dofs + offset)
+                                  ke.pair_dofs + d0)
         return place(ke)
 
     def max_step(self, u, du, data):
@@ -102,18 +127,25 @@ class OnBody:
 
 def _blocks(system):
     """``(mesh, dof offset, element offset)`` of each body of ``system`` (a
-    :class:`TwoBodySystem`, or one :class:`~fem_jax.mesh.StructuredMesh` whose contact couples
-    its own elements, as self-contact does)."""
+    :class:`TwoBodySystem`, one :class:`~fem_jax.mesh.StructuredMesh` whose contact couples
+    its own elements, as self-contact does, or either inside :class:`WithPoses`)."""
+    if isinstance(system, WithPoses):
+        return _blocks(system.inner)
     if isinstance(system, TwoBodySystem):
         return ((system.body, 0, 0),
                 (system.other, system.body.n_dofs, system.body.n_elements))
     return ((system, 0, 0),)
 
 
+def _n_poses(system):
+    return system.n_poses if isinstance(system, WithPoses) else 0
+
+
 def _coupled_matvec(system, hess: CoupledHessian, springs, x):
     el = hess.elements + hess.contact
     y = jnp.concatenate([matvec(m, el[e0: e0 + m.n_elements], x[d0: d0 + m.n_dofs])
-                         for m, d0, e0 in _blocks(system)])
+                         for m, d0, e0 in _blocks(system)]
+                        + [jnp.zeros(_n_poses(system), x.dtype)])
     xp = x[hess.pair_dofs]  # [P, 16]
     y = y.at[hess.pair_dofs.reshape(-1)].add(jnp.einsum("pij,pj->pi", hess.pairs, xp).reshape(-1))
     return y + springs * x
@@ -124,7 +156,8 @@ def coupled_solve(system, hess: CoupledHessian, fixed, rhs, spring_diag, *,
     """Solve ``K x = rhs`` on free DOFs, ``x = rhs`` on ``fixed`` (the contract of
     :func:`fem_jax.solvers.solve_spd`) for a :class:`CoupledHessian` by PCG, preconditioned by
     each body's block Cholesky (``system``: a :class:`TwoBodySystem`, or one body's
-    :class:`~fem_jax.mesh.StructuredMesh` when only its own elements are coupled).
+    :class:`~fem_jax.mesh.StructuredMesh` when only its own elements are coupled, either
+    possibly inside :class:`WithPoses`, whose pose DOFs must be ``fixed``).
 
     Returns ``(x, status)``: ``NOT_POSITIVE_DEFINITE`` if a body's factorisation fails or CG
     meets a non-positive curvature, ``INACCURATE`` if the relative residual is above ``rtol``
@@ -141,7 +174,8 @@ def coupled_solve(system, hess: CoupledHessian, fixed, rhs, spring_diag, *,
 
     def precond(r):
         return jnp.concatenate([spd_apply(m, f, r[d0: d0 + m.n_dofs])
-                                for (m, d0, _), f in zip(blocks, factors, strict=True)])
+                                for (m, d0, _), f in zip(blocks, factors, strict=True)]
+                               + [r[r.shape[0] - _n_poses(system):]])
 
     fixed_f = 1.0 - free
     b = free * (rhs - _coupled_matvec(system, hess, spring_diag, fixed_f * rhs)) + fixed_f * rhs

@@ -28,7 +28,8 @@ __all__ = ["IncrementalPotential", "LoadTerm", "InertiaTerm", "CoupledHessian"]
 
 class CoupledHessian(NamedTuple):
     """Hessian of a potential whose terms couple DOFs of different elements (contact between
-    two bodies): ``K = sum_e P_e^T (elements_e + contact_e) P_e + sum_p Q_p^T pairs_p Q_p``.
+    two bodies, or a body and a moving obstacle's pose):
+    ``K = sum_e P_e^T (elements_e + contact_e) P_e + sum_p Q_p^T pairs_p Q_p``.
 
     Attributes:
       elements: ``[n_el, 8, 8]`` element matrices that Newton may project to PSD.
@@ -112,7 +113,8 @@ class IncrementalPotential:
         elements = sum(p for p in parts if not isinstance(p, CoupledHessian))
         if not coupled:
             return elements
-        return CoupledHessian(elements, sum(c.contact for c in coupled),
+        return CoupledHessian(elements + sum(c.elements for c in coupled),
+                              sum(c.contact for c in coupled),
                               jnp.concatenate([c.pairs for c in coupled]),
                               jnp.concatenate([c.pair_dofs for c in coupled]))
 

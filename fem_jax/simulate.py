@@ -20,8 +20,11 @@ does not ask for is not computed: a scene without contact builds no contact term
 Contact (``scene.contact``, :mod:`fem_jax.contact`): the contact boundary is derived from the
 densities once per simulation; a design whose boundary overflows its capacity or whose start
 configuration touches an obstacle is not simulated (``CAPACITY_EXCEEDED``,
-``START_INTERSECTING``). With friction each load step is solved ``friction_iterations`` times at
-most, the lagged normal forces and tangents refreshed from the last solution in between.
+``START_INTERSECTING``). Rigid obstacles listed in ``ContactModel.moving`` follow ``pose_path``:
+their poses are held DOFs appended to ``u``, driven like the pads (Newton's predictor moves
+the body with them, the step filter sees their motion). With friction each load step is solved
+``friction_iterations`` times at most, the lagged normal forces and tangents refreshed from the
+last solution in between.
 """
 
 from __future__ import annotations
@@ -171,6 +174,9 @@ class ContactHistory(NamedTuple):
         ``CAPACITY_EXCEEDED``; always 0 for rigid objects without self-contact.
       self_pairs: ``[n_steps]`` segment pairs of the body within dhat of each other (0 without
         self-contact).
+      obstacle_force: ``[n_steps, n_moving, 3]`` force (N, x and y) and moment (N mm,
+        counter-clockwise, about the obstacle's anchor where it is now) of the body on each
+        moving obstacle, barrier and friction together; empty without moving obstacles.
       segments: int32, contact segments of the design.
       start_segment, start_pair, start_distance: the closest pair at the start (segment slot,
         pair index in obstacle order; -1, -1 for the deformable object; -1, -2 for a pair of the
@@ -189,6 +195,7 @@ class ContactHistory(NamedTuple):
     object_energy: jax.Array
     pair_overflow: jax.Array
     self_pairs: jax.Array
+    obstacle_force: jax.Array
     segments: jax.Array
     start_segment: jax.Array
     start_pair: jax.Array
@@ -229,11 +236,15 @@ class History(NamedTuple):
 
 
 def make_simulator(scene: Scene):
-    """Build ``simulate(densities, dirichlet_path, load_path=None, u0=None, v0=None)``.
+    """Build ``simulate(densities, dirichlet_path, load_path=None, u0=None, v0=None,
+    pose_path=None)``.
 
     ``densities`` ``[nely, nelx]`` in [0, 1]; ``dirichlet_path`` ``[n_steps, n_dofs]`` (mm,
     read on ``scene.dirichlet``); ``load_path`` ``[n_steps, n_dofs]`` (N, required iff
-    ``scene.loads``); ``u0``, ``v0`` ``[n_dofs]`` initial state (default at rest). Returns a
+    ``scene.loads``); ``u0``, ``v0`` ``[n_dofs]`` initial state (default at rest);
+    ``pose_path`` ``[n_steps, n_moving, 3]`` the pose ``(tx, ty, theta)`` (mm, mm, rad) of each
+    moving obstacle (``scene.contact.moving``) at the end of each step, from the rest pose
+    ``(0, 0, 0)`` (required iff the scene has moving obstacles). Returns a
     :class:`History`. One design per call: ``jax.vmap`` it over designs (and ``jit``).
     ``simulate.potential`` is the incremental potential it minimises (its terms are the
     effects the scene declares) and ``simulate.contact`` the
@@ -250,12 +261,12 @@ def make_simulator(scene: Scene):
     if solve is None:
         from fem_jax.solvers import solve_spd as solve
     contact = None
-    n1, n2 = mesh.n_dofs, 0
+    n1, n2, n3 = mesh.n_dofs, 0, 0
     solver_mesh = mesh
     if scene.contact is not None:
         contact = ContactLayer.create(mesh, scene.contact, scene.material, scene.coords)
         terms = contact.terms(terms)
-        n2 = contact.n_object_dofs
+        n2, n3 = contact.n_object_dofs, contact.n_pose_dofs
         solver_mesh = contact.solver_mesh
         solve = contact.linear_solve(solve)
     potential = IncrementalPotential(tuple(terms))
@@ -268,13 +279,20 @@ def make_simulator(scene: Scene):
     held_object = jnp.asarray(np.zeros(0, bool) if contact is None else contact.object_fixed())
 
     def full(x_body, fill=0.0):
-        """A body vector ``[n1]`` extended over the object's DOFs ``[n1 + n2]``."""
-        if n2 == 0:
+        """A body vector ``[n1]`` extended over the object's DOFs and the poses ``[n1 + n2 +
+        n3]``."""
+        if n2 + n3 == 0:
             return x_body
-        return jnp.concatenate([x_body, jnp.full((n2,), fill, x_body.dtype)])
+        return jnp.concatenate([x_body, jnp.full((n2 + n3,), fill, x_body.dtype)])
 
-    def simulate(densities, dirichlet_path, load_path=None, u0=None, v0=None):
+    def simulate(densities, dirichlet_path, load_path=None, u0=None, v0=None, pose_path=None):
         n_steps = dirichlet_path.shape[0]
+        if (pose_path is not None) != (n3 > 0):
+            raise ValueError(f"pose_path must be given iff the scene has moving obstacles "
+                             f"({n3 // 3} here)")
+        if pose_path is not None and pose_path.shape != (n_steps, n3 // 3, 3):
+            raise ValueError(f"pose_path must be [{n_steps}, {n3 // 3}, 3], got "
+                             f"{pose_path.shape}")
         if dirichlet_path.shape != (n_steps, mesh.n_dofs):
             raise ValueError(f"dirichlet_path must be [n_steps, {mesh.n_dofs}], got "
                              f"{dirichlet_path.shape}")
@@ -300,12 +318,17 @@ def make_simulator(scene: Scene):
             load_path = jnp.asarray(load_path, dtype)
             valid = valid & jnp.all(jnp.isfinite(load_path))
             load_path = jnp.where(valid, load_path, 0.0)
+        if pose_path is None:
+            pose_path = jnp.zeros((n_steps, 0), dtype)
+        pose_path = jnp.asarray(pose_path, dtype).reshape(n_steps, n3)
+        valid = valid & jnp.all(jnp.isfinite(pose_path))
+        pose_path = jnp.where(valid, pose_path, 0.0)
         densities = jnp.where(valid, densities, 0.0)
         dirichlet_path = jnp.where(valid, dirichlet_path, 0.0)
         u0, v0 = jnp.where(valid, u0, 0.0), jnp.where(valid, v0, 0.0)
         base = {"densities": densities}
         body_fixed = dirichlet | ~elastic.active_dofs(base)
-        fixed = jnp.concatenate([body_fixed, held_object]) if n2 else body_fixed
+        fixed = jnp.concatenate([body_fixed, held_object, jnp.ones(n3, bool)])
         mass = elastic.lumped_mass(base, dtype) if scene.inertia else None
         u0f = full(u0)
 
@@ -336,7 +359,7 @@ def make_simulator(scene: Scene):
         g_full = jnp.where(alive0, potential.gradient(u_eval, data0), 0.0)
         g0 = jnp.where(full(dirichlet, False), g_full, 0.0)
         if scene.inertia:  # M a_0 = -f_int(u_0) on the free DOFs (no load at t = 0)
-            a0 = jnp.where(fixed, 0.0, -g_full / jnp.where(mass > 0, mass, 1.0))
+            a0 = jnp.where(fixed[:n1], 0.0, -g_full[:n1] / jnp.where(mass > 0, mass, 1.0))
         else:
             a0 = jnp.zeros_like(u0)
         ccarry0 = ()
@@ -391,17 +414,19 @@ def make_simulator(scene: Scene):
 
         def step(carry, xs):
             u, v, a, g_prev, w_pad, status, failed, k, ccarry = carry
-            target, f = xs
+            target, f, poses = xs
             data = step_data(f)
             force_scale = jnp.linalg.norm(f) if scene.loads else jnp.zeros((), dtype)
             if scene.inertia:
                 coef = 1.0 / (_BETA * scene.dt ** 2)
-                u_tilde = u + scene.dt * v + scene.dt ** 2 * (0.5 - _BETA) * a
+                u_tilde = u[:n1] + scene.dt * v + scene.dt ** 2 * (0.5 - _BETA) * a
                 data.update(u_tilde=u_tilde, mass=mass, inertia_coef=jnp.asarray(coef, dtype))
             if contact is not None:
                 kappa, d_prev = ccarry
                 data["contact"] = dict(data["contact"], kappa=kappa)
             target = full(jnp.where(dirichlet, target, 0.0))
+            if n3:
+                target = target.at[n1 + n2:].set(poses)
             alive = status == NewtonStatus.CONVERGED
             res, data, n_solves = solve_step(data, u, target, force_scale, alive)
             n_over = jnp.zeros((), jnp.int32)
@@ -414,14 +439,15 @@ def make_simulator(scene: Scene):
             ok = alive & (res.status == NewtonStatus.CONVERGED)
             u_new = jnp.where(ok, res.u, u)
             if scene.inertia:
-                a_new = jnp.where(fixed & ~dirichlet, 0.0, coef * (u_new - u_tilde))
+                a_new = jnp.where(fixed[:n1] & ~dirichlet, 0.0, coef * (u_new[:n1] - u_tilde))
                 v_new = v + scene.dt * ((1.0 - _GAMMA) * a + _GAMMA * a_new)
                 a_new, v_new = jnp.where(ok, a_new, a), jnp.where(ok, v_new, v)
                 kinetic = 0.5 * jnp.sum(mass * v_new * v_new)
             else:
                 a_new, v_new, kinetic = a, v, jnp.zeros((), dtype)
             is_pad = full(dirichlet, False)
-            g = jnp.where(ok, jnp.where(is_pad, potential.gradient(u_new, data), 0.0), g_prev)
+            grad = potential.gradient(u_new, data)
+            g = jnp.where(ok, jnp.where(is_pad, grad, 0.0), g_prev)
             # Work of the controlled DOFs on the body, trapezoid rule in time.
             w_pad = w_pad + 0.5 * jnp.sum(jnp.where(is_pad, (g + g_prev) * (u_new - u), 0.0))
             step_status = jnp.where(alive, res.status, status).astype(jnp.int32)
@@ -437,16 +463,16 @@ def make_simulator(scene: Scene):
                 cout = (o["force_normal"], o["force_tangential"], o["length"],
                         o["length"] * scene.material.thickness, o["min_distance"], kappa,
                         jnp.where(alive, n_solves, 0), o["object_energy"], n_over,
-                        o["self_pairs"])
+                        o["self_pairs"], -grad[n1 + n2:].reshape(n3 // 3, 3))
             return (u_new, v_new, a_new, g, w_pad, step_status,
                     jnp.where((failed < 0) & ~ok, k, failed), k + 1, ccarry), (out, cout)
 
         loads = load_path if scene.loads else jnp.zeros((n_steps, 0), dtype)
-        carry, (out, cout) = lax.scan(step, carry0, (dirichlet_path, loads))
+        carry, (out, cout) = lax.scan(step, carry0, (dirichlet_path, loads, pose_path))
         u, v, _, _, _, status, failed, _, _ = carry
         chist = None
         if contact is not None:
-            chist = ContactHistory(*cout, *cstart, u[n1:])
+            chist = ContactHistory(*cout, *cstart, u[n1: n1 + n2])
         return History(u[:n1], v, *out, status, failed, chist)
 
     simulate.potential, simulate.contact = potential, contact

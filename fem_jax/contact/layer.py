@@ -4,9 +4,10 @@ A scene's :class:`~fem_jax.contact.ContactModel` becomes: the terms of the incre
 potential (the rigid-obstacle term on the body; with a deformable object, its elastic energy
 and the body-object contact term, the body's own terms acting on the first block of ``u``;
 with self-contact, the barrier between the body's own segments), the DOF layout
-(``u = [u_body, u_object]``), the linear solver (the body's block Cholesky, or PCG over the
-coupling blocks), the per-design contact data, the start-configuration check, the lagged
-friction update and the per-step outputs.
+(``u = [u_body, u_object, poses]``: the object's DOFs with a deformable object, the poses
+``(tx, ty, theta)`` of the rigid obstacles that follow a prescribed motion), the linear solver
+(the body's block Cholesky, or PCG over the coupling blocks), the per-design contact data, the
+start-configuration check, the lagged friction update and the per-step outputs.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from fem_jax.contact.self_contact import SelfContactTerm
 from fem_jax.contact.soft import SoftContactTerm
 from fem_jax.contact.surface import staircase_surface
 from fem_jax.contact.term import ContactModel, ContactTerm
-from fem_jax.coupled import OnBody, TwoBodySystem, coupled_solve
+from fem_jax.coupled import OnBody, TwoBodySystem, WithPoses, coupled_solve
 from fem_jax.hyperelastic import ElasticTerm, VoidModel
 from fem_jax.mesh import StructuredMesh
 
@@ -34,7 +35,7 @@ class ContactLayer:
 
     Attributes:
       model: the scene's contact options.
-      rigid: the rigid-obstacle term (acts on the body's DOFs).
+      rigid: the rigid-obstacle term (acts on the body's DOFs and the poses).
       soft: the body-object contact term, or ``None`` without a deformable object.
       system: the :class:`~fem_jax.coupled.TwoBodySystem` with a deformable object, else
         ``None``.
@@ -52,13 +53,14 @@ class ContactLayer:
 
     @classmethod
     def create(cls, mesh, model: ContactModel, material, coords=None):
-        rigid = ContactTerm.create(mesh, model, material, coords)
         own = SelfContactTerm.create(mesh, model, material, coords) if model.self_contact \
             else None
         if model.soft is None:
+            rigid = ContactTerm.create(mesh, model, material, coords)
             return cls(model, mesh, rigid, None, None, None, own)
         obj = model.soft
         system = TwoBodySystem(mesh, obj.mesh)
+        rigid = ContactTerm.create(mesh, model, material, coords, system.n_elements)
         elastic = ElasticTerm.create(obj.mesh, obj.material, VoidModel(), obj.coords)
         soft = SoftContactTerm.create(mesh, obj, model, material, model.pair_capacity)
         return cls(model, mesh, rigid, soft, system, elastic, own)
@@ -70,14 +72,21 @@ class ContactLayer:
         return 0 if self.system is None else self.system.other.n_dofs
 
     @property
+    def n_pose_dofs(self) -> int:
+        """``3 x`` the number of moving obstacles: the last entries of ``u``."""
+        return 3 * len(self.model.moving)
+
+    @property
     def solver_mesh(self):
-        """What Newton assembles on: the body's mesh, or the two-body system."""
-        return self.mesh if self.system is None else self.system
+        """What Newton assembles on: the body's mesh or the two-body system, followed by the
+        poses of moving obstacles (:class:`~fem_jax.coupled.WithPoses`)."""
+        inner = self.mesh if self.system is None else self.system
+        return WithPoses(inner, self.n_pose_dofs) if self.n_pose_dofs else inner
 
     def linear_solve(self, default):
-        """The body's solver, or PCG over the coupling blocks of the soft object or of
-        self-contact."""
-        if self.system is None and self.self_contact is None:
+        """The body's solver, or PCG over the coupling blocks of the soft object, of
+        self-contact or of moving obstacles."""
+        if self.system is None and self.self_contact is None and not self.n_pose_dofs:
             return default
         return coupled_solve
 
@@ -90,12 +99,14 @@ class ContactLayer:
         with self-contact its term, and with a deformable object its elastic term and the
         body-object contact."""
         own = () if self.self_contact is None else (self.self_contact,)
-        if self.system is None:
+        layout = self.solver_mesh
+        if layout is self.mesh:
             return [*body_terms, self.rigid, *own]
-        wrap = [OnBody(t, self.system, True) for t in (*body_terms, self.rigid, *own)]
-        obj = OnBody(self.object_elastic, self.system, False,
-                     (("densities", "object_densities"),))
-        return [*wrap, obj, self.soft]
+        wrap = [OnBody(t, layout, 0) for t in (*body_terms, *own)]
+        if self.system is None:
+            return [*wrap, self.rigid]
+        obj = OnBody(self.object_elastic, layout, 1, (("densities", "object_densities"),))
+        return [*wrap, self.rigid, obj, self.soft]
 
     # --- per-design data -------------------------------------------------------------------
 
@@ -115,7 +126,7 @@ class ContactLayer:
              "lam": jnp.zeros((rigid.capacity, k), dtype),
              "beta": jnp.zeros((rigid.capacity, k), dtype),
              "tangent": jnp.zeros((rigid.capacity, k, 2), dtype), "u_ref": u0}
-        ok, seg, pair, dist = rigid.start_check(u0[: self.mesh.n_dofs], c, densities)
+        ok, seg, pair, dist = rigid.start_check(u0, c, densities)
         data = {"contact": c}
         if self.soft is not None:
             shape = (rigid.capacity, self.soft.n_obj_segments, 4)
@@ -143,21 +154,20 @@ class ContactLayer:
 
     def barrier_gradient(self, u, data):
         """Barrier gradient at ``kappa = 1`` over the full ``u`` (IPC's initial stiffness)."""
-        g = self.rigid.barrier_gradient(self._body(u), data)
+        g = self.rigid.barrier_gradient(u, data)
+        c = dict(data["contact"], kappa=jnp.ones((), u.dtype))
         if self.self_contact is not None:
-            c = dict(data["contact"], kappa=jnp.ones((), u.dtype))
-            g = g + jax.grad(self.self_contact.energy)(self._body(u), dict(data, contact=c))
+            g_own = jax.grad(self.self_contact.energy)(self._body(u), dict(data, contact=c))
+            g = g.at[: self.mesh.n_dofs].add(g_own)
         if self.soft is None:
             return g
-        c = dict(data["contact"], kappa=jnp.ones((), u.dtype))
         s = {k: jnp.zeros_like(v) for k, v in data["soft"].items()}
-        g_soft = jax.grad(self.soft.energy)(u, dict(data, contact=c, soft=s))
-        return jnp.concatenate([g, jnp.zeros(self.n_object_dofs, u.dtype)]) + g_soft
+        return g + jax.grad(self.soft.energy)(u, dict(data, contact=c, soft=s))
 
     def lagged(self, u, data):
         """Data with the friction state frozen at ``u``."""
         c = data["contact"]
-        lam, beta, tang = self.rigid.lagged_friction(self._body(u), c)
+        lam, beta, tang = self.rigid.lagged_friction(u, c)
         out = dict(data, contact=dict(c, lam=lam, beta=beta, tangent=tang))
         if self.soft is not None and self.soft.frictional:
             lam_s, beta_s, tang_s = self.soft.lagged_friction(u, c)
@@ -189,7 +199,7 @@ class ContactLayer:
 
     def outputs(self, u, data):
         """Per-step outputs (see :class:`~fem_jax.simulate.ContactHistory`)."""
-        o = self.rigid.outputs(self._body(u), data["contact"])
+        o = self.rigid.outputs(u, data["contact"])
         out = dict(o, object_energy=jnp.zeros((), u.dtype), self_pairs=jnp.zeros((), jnp.int32))
         if self.self_contact is not None:
             ub, c = self._body(u), data["contact"]
@@ -199,7 +209,7 @@ class ContactLayer:
         if self.soft is None:
             return out
         s = self.soft.outputs(u, data)
-        obj_u = u[self.mesh.n_dofs:]
+        obj_u = u[self.mesh.n_dofs: self.mesh.n_dofs + self.n_object_dofs]
         return dict(out, force_normal=o["force_normal"] + s["force_normal"],
                     force_tangential=o["force_tangential"] + s["force_tangential"],
                     length=o["length"] + s["length"],

@@ -24,6 +24,10 @@ segment (batch with ``vmap``):
 
 ``mu`` is the Coulomb friction coefficient of the body against the obstacle; ``is_object``
 marks obstacles whose contact force and contact length are reported (the symmetry wall is not).
+``anchor`` ``(x, y)`` (mm) is the point an obstacle that follows a prescribed rigid motion
+rotates about (``ContactModel.moving``): the wall's point nearest the origin, the disc's
+centre, the mean of the polygon's vertices. The methods above always take points in the
+obstacle's own frame (its rest position).
 """
 
 from __future__ import annotations
@@ -101,6 +105,10 @@ class Wall:
 
     probes = np.zeros((0, 2))
 
+    @property
+    def anchor(self):
+        return (self.offset * self.normal[0], self.offset * self.normal[1])
+
     def crosses(self, pa, pb):
         return self.inside(pa) | self.inside(pb)
 
@@ -159,6 +167,10 @@ class Disc:
     @property
     def probes(self):
         return np.asarray([self.centre])
+
+    @property
+    def anchor(self):
+        return self.centre
 
     def crosses(self, pa, pb):
         return self.distances(pa, pb)[0] <= 0
@@ -240,6 +252,10 @@ class Polygon:
     @property
     def probes(self):
         return self.vertices
+
+    @property
+    def anchor(self):
+        return tuple(float(c) for c in self.vertices.mean(axis=0))
 
     def crosses(self, pa, pb):
         """Whether segment ``[pa, pb]`` touches or crosses any polygon edge (a proper crossing,

@@ -398,8 +398,9 @@ class SoftContactTerm:
         no_fric = dict(s, lam=jnp.zeros_like(s["lam"]))
         g_b = jax.grad(self.energy)(u, dict(data, soft=no_fric))
         g_all = jax.grad(self.energy)(u, data)
-        f_n = -g_b[n1:].reshape(-1, 2).sum(axis=0)
-        f_t = -(g_all - g_b)[n1:].reshape(-1, 2).sum(axis=0)
+        obj = slice(n1, n1 + self.obj.mesh.n_dofs)
+        f_n = -g_b[obj].reshape(-1, 2).sum(axis=0)
+        f_t = -(g_all - g_b)[obj].reshape(-1, 2).sum(axis=0)
         lam = self.lagged_friction(u, c)[0]
         ga, gb, oa, ob = self._points(u, c)
         seg_o = ob - oa

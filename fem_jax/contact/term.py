@@ -38,6 +38,7 @@ import numpy as np
 
 from fem_jax.contact.barrier import barrier, friction_f0, friction_f1
 from fem_jax.mesh import StructuredMesh
+from fem_jax.potential import CoupledHessian
 
 __all__ = ["ContactModel", "ContactTerm"]
 
@@ -73,6 +74,9 @@ class ContactModel:
         (:mod:`fem_jax.contact.self_contact`; frictionless).
       self_capacity: segment pairs of the body within reach of each other that self-contact
         can hold (more is ``CAPACITY_EXCEEDED``).
+      moving: indices into ``obstacles`` of the rigid obstacles that follow a prescribed rigid
+        motion, in the order of the simulator's ``pose_path`` (a pose ``(tx, ty, theta)``:
+        mm, mm, rad counter-clockwise about the obstacle's ``anchor``); the others stay put.
     """
 
     obstacles: tuple
@@ -92,6 +96,7 @@ class ContactModel:
     pair_capacity: int = 256
     self_contact: bool = False
     self_capacity: int = 512
+    moving: tuple = ()
 
     def __post_init__(self):
         obstacles = tuple(self.obstacles)
@@ -123,6 +128,11 @@ class ContactModel:
             if getattr(self, name) < 1:
                 raise ValueError(f"ContactModel: {name} must be >= 1, got "
                                  f"{getattr(self, name)!r}")
+        moving = tuple(int(i) for i in self.moving)
+        if len(set(moving)) != len(moving) or any(not 0 <= i < len(obstacles) for i in moving):
+            raise ValueError(f"ContactModel: moving must be distinct obstacle indices in "
+                             f"[0, {len(obstacles)}), got {self.moving!r}")
+        object.__setattr__(self, "moving", moving)
         if not 0 < self.ccd_separation < 1:
             raise ValueError(f"ContactModel: ccd_separation must lie in (0, 1), got "
                              f"{self.ccd_separation!r}")
@@ -143,8 +153,17 @@ class ContactTerm:
 
     Reads ``data["contact"]``, a dict with the :class:`~fem_jax.contact.surface.Surface`
     fields ``element, local, length, mask`` and ``kappa`` (N/mm^5), ``lam [cap, K]`` (N),
-    ``beta [cap, K]``, ``tangent [cap, K, 2]`` (lagged friction state) and ``u_ref [n_dofs]``
-    (mm), with ``K = n_pairs`` summed over the obstacles. Build with :meth:`create`.
+    ``beta [cap, K]``, ``tangent [cap, K, 2]`` (lagged friction state, tangents in each
+    obstacle's frame) and ``u_ref`` (``u`` at the start of the load step), with ``K =
+    n_pairs`` summed over the obstacles. Build with :meth:`create`.
+
+    ``u`` is the body's displacement ``[n_dofs]`` or any longer vector that starts with it
+    (the simulator's ``[u_body, u_object, poses]``). With moving obstacles
+    (``model.moving``) its last ``3 n_moving`` entries are their poses ``(tx, ty, theta)``:
+    each pair is evaluated in its obstacle's frame, friction slip included, so the poses are
+    DOFs of the potential; the Hessian then couples body and poses
+    (:class:`~fem_jax.potential.CoupledHessian`), which is what lets Newton's predictor move
+    the body with a pushing obstacle.
     """
 
     mesh: StructuredMesh
@@ -157,10 +176,16 @@ class ContactTerm:
     pair_mu: np.ndarray  # [K]
     pair_object: np.ndarray  # [K] bool: pair with a reported object
     contact_pressure: float  # MPa, from which a pair counts as in contact
+    pose_of: tuple  # per obstacle: its row of the pose block, -1 for a fixed obstacle
+    anchors: np.ndarray  # [n_obstacles, 2] centres of rotation (mm)
+    pair_pose: np.ndarray  # [K] the pose row of each pair's obstacle, -1 for fixed ones
+    n_elements: int  # element rows of the Hessian (the body's first, then an object's)
 
     @classmethod
-    def create(cls, mesh: StructuredMesh, model: ContactModel, material, coords=None):
-        """Static set-up from the mesh (optionally mapped ``coords``) and the body's material."""
+    def create(cls, mesh: StructuredMesh, model: ContactModel, material, coords=None,
+               n_elements=None):
+        """Static set-up from the mesh (optionally mapped ``coords``) and the body's material;
+        ``n_elements`` element rows of the Hessian (default the body's)."""
         xy = np.asarray(mesh.coords if coords is None else coords, np.float64)
         h = min(mesh.hx, mesh.hy)
         dhat = model.dhat_rel * h
@@ -170,8 +195,15 @@ class ContactTerm:
         kappa_min = model.kappa_pressure * material.E / slope
         mu = np.concatenate([np.full(o.n_pairs, o.mu) for o in model.obstacles])
         obj = np.concatenate([np.full(o.n_pairs, o.is_object) for o in model.obstacles])
+        pose_of = tuple(model.moving.index(i) if i in model.moving else -1
+                        for i in range(len(model.obstacles)))
+        anchors = np.asarray([o.anchor for o in model.obstacles], np.float64)
+        pair_pose = np.concatenate([np.full(o.n_pairs, k)
+                                    for o, k in zip(model.obstacles, pose_of, strict=True)])
         return cls(mesh, model, xy[mesh.elements], float(material.thickness), dhat, kappa_min,
-                   model.eps_v_rel * h, mu, obj, model.contact_pressure_rel * material.E)
+                   model.eps_v_rel * h, mu, obj, model.contact_pressure_rel * material.E,
+                   pose_of, anchors, pair_pose,
+                   mesh.n_elements if n_elements is None else int(n_elements))
 
     @property
     def capacity(self) -> int:
@@ -182,6 +214,37 @@ class ContactTerm:
     def n_pairs(self) -> int:
         return int(self.pair_mu.shape[0])
 
+    @property
+    def n_moving(self) -> int:
+        return len(self.model.moving)
+
+    # --- frames of moving obstacles --------------------------------------------------------
+
+    def _poses(self, u):
+        """Poses of the moving obstacles, the last entries of ``u``: ``[n_moving, 3]``."""
+        m = self.n_moving
+        return u[u.shape[0] - 3 * m:].reshape(m, 3)
+
+    def _to_frame(self, i, p, poses):
+        """World point ``p`` (mm) in the frame of obstacle ``i`` (its rest position)."""
+        k = self.pose_of[i]
+        if k < 0:
+            return p
+        c = jnp.asarray(self.anchors[i], p.dtype)
+        return c + _rotate(p - c - poses[k, :2], -poses[k, 2])
+
+    def _pair_angles(self, poses):
+        """Rotation of each pair's obstacle (rad) ``[K]``."""
+        if self.n_moving == 0:
+            return jnp.zeros(self.n_pairs, poses.dtype)
+        k = jnp.asarray(self.pair_pose)
+        return jnp.where(k >= 0, poses[jnp.maximum(k, 0), 2], 0.0)
+
+    def _pair_points(self, p, poses):
+        """Point ``p`` in the frame of each pair's obstacle ``[K, 2]``."""
+        return jnp.concatenate([jnp.broadcast_to(self._to_frame(i, p, poses), (o.n_pairs, 2))
+                                for i, o in enumerate(self.model.obstacles)])
+
     # --- per segment ----------------------------------------------------------------------
 
     def _endpoints(self, ue, element, local):
@@ -191,23 +254,33 @@ class ContactTerm:
     def _concat(self, method, *args):
         return jnp.concatenate([getattr(o, method)(*args) for o in self.model.obstacles])
 
-    def _segment_energy(self, ue, ue_ref, element, local, length, mask, kappa, lam, beta, tang):
+    def _per_obstacle(self, method, pa, pb, poses):
+        """``method(pa, pb)`` of every obstacle in its own frame, concatenated ``[K]``."""
+        return jnp.concatenate([getattr(o, method)(self._to_frame(i, pa, poses),
+                                                   self._to_frame(i, pb, poses))
+                                for i, o in enumerate(self.model.obstacles)])
+
+    def _segment_energy(self, ue, ue_ref, element, local, length, mask, kappa, lam, beta, tang,
+                        poses, poses_ref):
         pa, pb = self._endpoints(ue, element, local)
         xh = self.dhat ** 2
-        x = jnp.where(mask, self._concat("sq_distances", pa, pb), xh)
+        x = jnp.where(mask, self._per_obstacle("sq_distances", pa, pb, poses), xh)
         w = self._concat("weights", length) * self.thickness
         e = kappa * jnp.sum(w * barrier(x, xh))
         if self.model.frictional:
-            y = jnp.abs(self._slip(ue, ue_ref, element, local, beta, tang))
+            y = jnp.abs(self._slip(ue, ue_ref, element, local, beta, tang, poses, poses_ref))
             mu = jnp.asarray(self.pair_mu, ue.dtype)
             e = e + jnp.sum(jnp.where(mask, mu * lam, 0.0) * friction_f0(y, self.eps_v))
         return e
 
-    def _slip(self, ue, ue_ref, element, local, beta, tang):
-        """Tangential displacement (mm) of each pair's body point over the load step ``[K]``."""
+    def _slip(self, ue, ue_ref, element, local, beta, tang, poses, poses_ref):
+        """Tangential displacement (mm) of each pair's body point relative to its obstacle
+        over the load step, in the obstacle's frame ``[K]``."""
         pa, pb = self._endpoints(ue, element, local)
         ra, rb = self._endpoints(ue_ref, element, local)
-        dg = (1.0 - beta)[:, None] * (pa - ra) + beta[:, None] * (pb - rb)
+        da = self._pair_points(pa, poses) - self._pair_points(ra, poses_ref)
+        db = self._pair_points(pb, poses) - self._pair_points(rb, poses_ref)
+        dg = (1.0 - beta)[:, None] * da + beta[:, None] * db
         return jnp.sum(tang * dg, axis=-1)
 
     def _per_segment(self, u, c):
@@ -223,44 +296,96 @@ class ContactTerm:
     def energy(self, u, data):
         c = data["contact"]
         ue, ur = self._per_segment(u, c)
-        per = jax.vmap(self._segment_energy,
-                       (0, 0, 0, 0, 0, 0, None, 0, 0, 0))(ue, ur, *self._args(c))
+        per = jax.vmap(self._segment_energy, (0, 0, 0, 0, 0, 0, None, 0, 0, 0, None, None))(
+            ue, ur, *self._args(c), self._poses(u), self._poses(c["u_ref"]))
         return jnp.sum(per)
 
     def element_hessians(self, u, data):
+        """``[n_elements, 8, 8]``; with moving obstacles a
+        :class:`~fem_jax.potential.CoupledHessian` whose ``elements`` are these and whose
+        16 x 16 blocks couple each segment's element to each moving obstacle's pose (8 body
+        DOFs, 3 pose DOFs, 5 unused)."""
         c = data["contact"]
         ue, ur = self._per_segment(u, c)
-        hess = jax.vmap(jax.hessian(self._segment_energy),
-                        (0, 0, 0, 0, 0, 0, None, 0, 0, 0))(ue, ur, *self._args(c))
+        m, ref = self.n_moving, self._poses(c["u_ref"])
+
+        def segment(x, ur_s, *args):  # x = [u_e (8), poses (3 m)]
+            return self._segment_energy(x[:8], ur_s, *args, x[8:].reshape(m, 3), ref)
+
+        x = jnp.concatenate([ue, jnp.broadcast_to(self._poses(u).reshape(-1),
+                                                  (ue.shape[0], 3 * m))], axis=1)
+        hess = jax.vmap(jax.hessian(segment), (0, 0, 0, 0, 0, 0, None, 0, 0, 0))(
+            x, ur, *self._args(c))
         hess = jnp.where(c["mask"][:, None, None], hess, 0.0)
-        return jax.ops.segment_sum(hess, c["element"], self.mesh.n_elements)
+        blocks = jax.ops.segment_sum(hess[:, :8, :8], c["element"], self.n_elements)
+        if m == 0:
+            return blocks
+        return CoupledHessian(blocks, jnp.zeros_like(blocks),
+                              *self._pose_blocks(hess, c["element"], u.shape[0]))
+
+    def _pose_blocks(self, hess, element, n_dofs):
+        """16 x 16 body-pose blocks from the segments' Hessians ``[cap, 8 + 3m, 8 + 3m]``.
+        Their pose-pose parts are left out (the blocks' diagonal stays zero, as
+        :class:`~fem_jax.potential.CoupledHessian` has it): poses are always held, so those
+        rows never enter a solve."""
+        cap = hess.shape[0]
+        edofs = jnp.asarray(self.mesh.element_dofs)[element]
+        first = n_dofs - 3 * self.n_moving
+        pairs, dofs = [], []
+        for k in range(self.n_moving):
+            sl = slice(8 + 3 * k, 11 + 3 * k)
+            blk = jnp.zeros((cap, 16, 16), hess.dtype)
+            blk = blk.at[:, :8, 8:11].set(hess[:, :8, sl]).at[:, 8:11, :8].set(hess[:, sl, :8])
+            pose = first + 3 * k + jnp.arange(3, dtype=edofs.dtype)
+            dofs.append(jnp.concatenate([edofs, jnp.broadcast_to(pose, (cap, 3)),
+                                         jnp.broadcast_to(pose[:1], (cap, 5))], axis=1))
+            pairs.append(blk)
+        return jnp.concatenate(pairs), jnp.concatenate(dofs)
 
     def max_step(self, u, du, data):
         """Largest step in (0, 1] along ``du`` that additive CCD proves collision-free.
 
         Run per (segment, obstacle): the distance is the minimum over that obstacle's pairs
         and the approach rate bound the maximum of theirs, so a segment sliding along the wall
-        is not slowed down by a far-away object's bound."""
+        is not slowed down by a far-away object's bound. A moving obstacle's pose moves along
+        the step too; in its frame an end point ``p`` then moves at most at ``|dw| + |dtheta|
+        (|w| + |dw|)`` (``w = p - anchor - translation``, ``dw`` its change over the step),
+        the bound used for all its pairs."""
         c = data["contact"]
         edofs = jnp.asarray(self.mesh.element_dofs)[c["element"]]
         ue, due = u[edofs], du[edofs]
+        poses, dposes = self._poses(u), self._poses(du)
         obstacles = self.model.obstacles
 
         def dist(t):  # t [cap, n_obs] -> distances [cap, n_obs]
             def one(ue_s, due_s, t_s, element, local):
-                return jnp.stack([
-                    jnp.min(o.distances(*self._endpoints(ue_s + t_s[i] * due_s, element, local)))
-                    for i, o in enumerate(obstacles)])
+                out = []
+                for i, o in enumerate(obstacles):
+                    pa, pb = self._endpoints(ue_s + t_s[i] * due_s, element, local)
+                    at = poses + t_s[i] * dposes
+                    out.append(jnp.min(o.distances(self._to_frame(i, pa, at),
+                                                   self._to_frame(i, pb, at))))
+                return jnp.stack(out)
 
             return jax.vmap(one)(ue, due, t, c["element"], c["local"])
 
-        def bound(due_s, local):
+        def bound(ue_s, due_s, element, local):
             x = due_s.reshape(4, 2)
-            return jnp.stack([jnp.max(o.motion_bound(x[local[0]], x[local[1]]))
-                              for o in obstacles])
+            da, db = x[local[0]], x[local[1]]
+            pa, pb = self._endpoints(ue_s, element, local)
+            out = []
+            for i, o in enumerate(obstacles):
+                k = self.pose_of[i]
+                if k < 0:
+                    out.append(jnp.max(o.motion_bound(da, db)))
+                    continue
+                anchor = jnp.asarray(self.anchors[i], u.dtype)
+                out.append(jnp.maximum(_frame_speed(pa, da, anchor, poses[k], dposes[k]),
+                                       _frame_speed(pb, db, anchor, poses[k], dposes[k])))
+            return jnp.stack(out)
 
         d0 = dist(jnp.zeros((ue.shape[0], len(obstacles)), u.dtype))
-        lp = jax.vmap(bound)(due, c["local"])
+        lp = jax.vmap(bound)(ue, due, c["element"], c["local"])
         t = _additive_ccd(dist, d0, lp, self.model.ccd_separation, self.model.ccd_iterations)
         t = jnp.where(c["mask"][:, None], t, 1.0)
         return jnp.minimum(jnp.min(t), 1.0).astype(u.dtype)
@@ -268,22 +393,25 @@ class ContactTerm:
     # --- lagged friction, stiffness and outputs --------------------------------------------
 
     def _pair_state(self, u, c):
-        """Per pair at ``u``: squared distance, normal force magnitude (N), beta, normal."""
+        """Per pair at ``u``: squared distance, normal force magnitude (N), beta, normal (in
+        the pair's obstacle frame)."""
         ue, _ = self._per_segment(u, c)
+        poses = self._poses(u)
 
         def one(ue_s, element, local, length, mask):
             pa, pb = self._endpoints(ue_s, element, local)
             xh = self.dhat ** 2
-            x = jnp.where(mask, self._concat("sq_distances", pa, pb), xh)
+            x = jnp.where(mask, self._per_obstacle("sq_distances", pa, pb, poses), xh)
             w = self._concat("weights", length) * self.thickness
             lam = -c["kappa"] * w * _dbarrier_dx(x, xh) * 2.0 * jnp.sqrt(x)
-            beta, normal = self._frames(pa, pb)
+            beta, normal = self._frames(pa, pb, poses)
             return x, jnp.where(mask, lam, 0.0), beta, normal
 
         return jax.vmap(one)(ue, c["element"], c["local"], c["length"], c["mask"])
 
-    def _frames(self, pa, pb):
-        parts = [o.frames(pa, pb) for o in self.model.obstacles]
+    def _frames(self, pa, pb, poses):
+        parts = [o.frames(self._to_frame(i, pa, poses), self._to_frame(i, pb, poses))
+                 for i, o in enumerate(self.model.obstacles)]
         return (jnp.concatenate([p[0] for p in parts]), jnp.concatenate([p[1] for p in parts]))
 
     def normal_forces(self, u, c):
@@ -292,13 +420,14 @@ class ContactTerm:
 
     def lagged_friction(self, u, c):
         """Friction state frozen at ``u``: ``(lam [cap, K], beta [cap, K], tangent [cap, K,
-        2])``."""
+        2])``, tangents in each pair's obstacle frame."""
         _, lam, beta, normal = self._pair_state(u, c)
         tangent = jnp.stack([-normal[..., 1], normal[..., 0]], axis=-1)
         return lam, beta, tangent
 
     def barrier_gradient(self, u, data):
-        """``grad_u B(u)`` for ``kappa = 1`` ``[n_dofs]`` (IPC's initial-stiffness rule)."""
+        """``grad_u B(u)`` for ``kappa = 1``, shaped like ``u`` (IPC's initial-stiffness
+        rule)."""
         c = dict(data["contact"], kappa=jnp.ones((), u.dtype), lam=jnp.zeros_like(
             data["contact"]["lam"]))
         return jax.grad(self.energy)(u, dict(data, contact=c))
@@ -322,10 +451,11 @@ class ContactTerm:
     def min_distance(self, u, c):
         """Smallest signed distance over all pairs of real segments (mm)."""
         ue, _ = self._per_segment(u, c)
+        poses = self._poses(u)
 
         def one(ue_s, element, local):
             pa, pb = self._endpoints(ue_s, element, local)
-            return self._concat("distances", pa, pb)
+            return self._per_obstacle("distances", pa, pb, poses)
 
         d = jax.vmap(one)(ue, c["element"], c["local"])
         return jnp.min(jnp.where(c["mask"][:, None], d, jnp.inf))
@@ -337,12 +467,15 @@ class ContactTerm:
         of an obstacle (disc centre, polygon vertex) lies in a solid element, i.e. the
         obstacle is embedded in the material."""
         ue, _ = self._per_segment(u, c)
+        poses = self._poses(u)
 
         def one(ue_s, element, local):
             pa, pb = self._endpoints(ue_s, element, local)
-            hit = jnp.any(jnp.stack([o.inside(pa) | o.inside(pb) | o.crosses(pa, pb)
-                                     for o in self.model.obstacles]))
-            return self._concat("distances", pa, pb), hit
+            hit = []
+            for i, o in enumerate(self.model.obstacles):
+                qa, qb = self._to_frame(i, pa, poses), self._to_frame(i, pb, poses)
+                hit.append(o.inside(qa) | o.inside(qb) | o.crosses(qa, qb))
+            return self._per_obstacle("distances", pa, pb, poses), jnp.any(jnp.stack(hit))
 
         d, hit = jax.vmap(one)(ue, c["element"], c["local"])
         d = jnp.where(c["mask"][:, None], d, jnp.inf)
@@ -379,16 +512,21 @@ class ContactTerm:
         obstacles).
         """
         x, lam_now, _, normal = self._pair_state(u, c)
+        poses = self._poses(u)
+        angle = self._pair_angles(poses)
+        normal = _rotate(normal, angle[None, :])  # world frame
         obj = jnp.asarray(self.pair_object)
         f_n = -jnp.sum(jnp.where(obj[None, :, None], lam_now[..., None] * normal, 0.0), (0, 1))
         f_t = jnp.zeros(2, u.dtype)
         if self.model.frictional:
             ue, ur = self._per_segment(u, c)
-            y = jax.vmap(self._slip)(ue, ur, c["element"], c["local"], c["beta"], c["tangent"])
+            y = jax.vmap(self._slip, (0, 0, 0, 0, 0, 0, None, None))(
+                ue, ur, c["element"], c["local"], c["beta"], c["tangent"], poses,
+                self._poses(c["u_ref"]))
             mag = (jnp.asarray(self.pair_mu, u.dtype) * c["lam"]
                    * friction_f1(jnp.abs(y), self.eps_v) * jnp.sign(y))
-            f_t = jnp.sum(jnp.where(obj[None, :, None], mag[..., None] * c["tangent"], 0.0),
-                          (0, 1))
+            tangent = _rotate(c["tangent"], angle[None, :])
+            f_t = jnp.sum(jnp.where(obj[None, :, None], mag[..., None] * tangent, 0.0), (0, 1))
         return {"force_normal": f_n, "force_tangential": f_t,
                 "length": self.contact_length(u, c, lam_now, normal),
                 "min_distance": self.min_distance(u, c)}
@@ -418,6 +556,21 @@ class ContactTerm:
         pressure = magnitude / jnp.where(area > 0, area, 1.0)
         on = (pressure > self.contact_pressure) & c["mask"]
         return jnp.sum(jnp.where(on, proj, 0.0))
+
+
+def _frame_speed(p, dp, anchor, pose, dpose):
+    """Bound on the speed (mm per unit step) of world point ``p`` moving by ``dp`` in the frame
+    of an obstacle at ``pose`` moving by ``dpose`` (see ``ContactTerm.max_step``)."""
+    w = jnp.linalg.norm(p - anchor - pose[:2])
+    dw = jnp.linalg.norm(dp - dpose[:2])
+    return dw + jnp.abs(dpose[2]) * (w + dw)
+
+
+def _rotate(v, angle):
+    """Vectors ``v [..., 2]`` rotated counter-clockwise by ``angle`` (rad, broadcast)."""
+    cos, sin = jnp.cos(angle), jnp.sin(angle)
+    return jnp.stack([cos * v[..., 0] - sin * v[..., 1], sin * v[..., 0] + cos * v[..., 1]],
+                     axis=-1)
 
 
 def _additive_ccd(dist, d0, lp, s, iterations):
