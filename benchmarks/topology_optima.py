@@ -9,6 +9,13 @@ second PDNS variant refines every offspring with ``S`` Adam steps (``pdns_jax.re
 gets ``generations / (1 + S)`` generations, so both variants use the same number of FEM solves
 (one per evaluation, one per gradient step).
 
+The same two designs are then evaluated as the finished 0/1 parts they describe, on a mesh
+``--refine`` times finer (default 4) with the same linear FEM (``pdns_jax.parts``): the graph
+design from its exact geometry (elements more than half covered), the SIMP field interpolated
+and thresholded at its own volume fraction. "part ratio" is graph / SIMP there; it is the
+comparison ``docs/benchmarks_linear.md`` reports. ``topology_optima.png`` draws the three
+problems side by side.
+
     python benchmarks/topology_optima.py --generations 100 --pop 100 --out docs/img
 """
 
@@ -26,10 +33,12 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from fem_jax.problems import refine  # noqa: E402
 from fem_jax.topopt import simp  # noqa: E402
 from pdns_jax import config as config_lib  # noqa: E402
 from pdns_jax.geometry import topology  # noqa: E402
 from pdns_jax.graph import decode_graph  # noqa: E402
+from pdns_jax.parts import graph_part, part_objective, simp_part  # noqa: E402
 from pdns_jax.run import build_engine, evaluator, generation_fn, initial_state  # noqa: E402
 from pdns_jax.tasks import make_task  # noqa: E402
 
@@ -62,6 +71,26 @@ def graph_optimum(name, generations, pop, seed, gradient_steps=0):
 def figure(task, nodes, alive, simp_rho, title, path):
     mesh = task.problem.mesh
     fig, ax = plt.subplots(figsize=(6, 6 * mesh.height / mesh.width + 0.6))
+    draw(ax, task, nodes, alive, simp_rho, title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+
+
+def panels(rows, path):
+    """The problems side by side: each graph design over its SIMP optimum (``rows``: tuples of
+    ``draw``'s arguments after ``ax``)."""
+    fig, axes = plt.subplots(1, len(rows), figsize=(4.5 * len(rows), 2.8), squeeze=False)
+    for ax, row in zip(axes[0], rows, strict=True):
+        draw(ax, *row)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+
+
+def draw(ax, task, nodes, alive, simp_rho, title):
+    """The graph design's outline (blue) over the SIMP density field (grey)."""
+    mesh = task.problem.mesh
     ax.imshow(simp_rho, origin="lower", cmap="Greys", vmin=0, vmax=1, alpha=0.5,
               extent=(mesh.x0, mesh.x0 + mesh.width, mesh.y0, mesh.y0 + mesh.height))
     if nodes is not None:
@@ -77,9 +106,18 @@ def figure(task, nodes, alive, simp_rho, title, path):
     ax.set_ylim(mesh.y0, mesh.y0 + mesh.height)
     ax.set_aspect("equal")
     ax.set_title(title, fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=130)
-    plt.close(fig)
+
+
+def parts(task, nodes, alive, simp_rho, factor):
+    """Objectives and volume fractions of both designs as 0/1 parts on the refined problem:
+    ``(simp, graph, simp volume, graph volume)``."""
+    fine = refine(task.problem, factor)
+    s_part = simp_part(simp_rho, task.problem.mesh, fine.mesh)
+    if nodes is None:
+        return part_objective(fine, s_part), np.inf, float(s_part.mean()), np.nan
+    g_part = graph_part(decode_graph(nodes, alive, task.space), fine.mesh)
+    return (part_objective(fine, s_part), part_objective(fine, g_part), float(s_part.mean()),
+            float(g_part.mean()))
 
 
 def main(argv=None):
@@ -91,6 +129,8 @@ def main(argv=None):
     parser.add_argument("--simp-iter", type=int, default=200)
     parser.add_argument("--gradient-steps", type=int, default=0,
                         help="also run gradient-assisted PDNS with this many Adam steps")
+    parser.add_argument("--refine", type=int, default=4,
+                        help="mesh refinement of the 0/1 part evaluation")
     parser.add_argument("--out", default="docs/img")
     args = parser.parse_args(argv)
     out = Path(args.out)
@@ -98,7 +138,9 @@ def main(argv=None):
     print(f"jax {jax.__version__}, {jax.devices()[0].platform}, load {os.getloadavg()[0]:.1f}; "
           f"PDNS pop {args.pop} x {args.generations} generations")
     print(f"{'problem':>9} {'mesh':>6} {'V*':>4} {'variant':>9} {'FEM solves':>10} "
-          f"{'SIMP':>11} {'graph':>11} {'ratio':>6} {'SIMP s':>7} {'graph s':>8}")
+          f"{'SIMP':>11} {'graph':>11} {'ratio':>6} {'SIMP s':>7} {'graph s':>8} | parts x"
+          f"{args.refine}: {'SIMP':>11} {'graph':>11} {'ratio':>6} {'vol S':>5} {'vol G':>5}")
+    rows = []
     for name in args.problems:
         variants = [("plain", 0, args.generations)]
         if args.gradient_steps:
@@ -113,13 +155,19 @@ def main(argv=None):
             ratio = f_graph / res.objective
             mesh = task.problem.mesh
             solves = args.pop * (1 + gens * (1 + steps))
+            p_simp, p_graph, v_simp, v_graph = parts(task, nodes, alive, res.rho, args.refine)
             print(f"{name:>9} {f'{mesh.nelx}x{mesh.nely}':>6} {task.problem.volfrac:4.2f} "
                   f"{label:>9} {solves:10d} {res.objective:11.5g} {f_graph:11.5g} {ratio:6.3f} "
-                  f"{res.seconds:7.1f} {t_graph:8.1f}", flush=True)
+                  f"{res.seconds:7.1f} {t_graph:8.1f} | {'':>9}{p_simp:11.5g} {p_graph:11.5g} "
+                  f"{p_graph / p_simp:6.3f} {v_simp:5.3f} {v_graph:5.3f}", flush=True)
             suffix = "" if steps == 0 else "_gradient"
-            figure(task, nodes, alive, res.rho,
-                   f"{name} ({label}): graph {f_graph:.4g} vs SIMP {res.objective:.4g} "
-                   f"(ratio {ratio:.2f})", out / f"topology_{name}{suffix}.png")
+            title = (f"{name} ({label}): graph / SIMP {ratio:.2f}, as parts "
+                     f"{p_graph / p_simp:.2f}")
+            figure(task, nodes, alive, res.rho, title, out / f"topology_{name}{suffix}.png")
+            if steps == 0:
+                rows.append((task, nodes, alive, res.rho, title))
+    if rows:
+        panels(rows, out / "topology_optima.png")
 
 
 if __name__ == "__main__":

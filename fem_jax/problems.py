@@ -18,6 +18,9 @@ figure (gripper 0.3, inverter 0.2, MBB 0.3). Definitions and sources: docs/bench
   node with spring ``k_in``, the top of the left edge clamped, jaws at the right end; the gap
   between the jaws is passive void and the jaw pad above it passive solid; output at the jaw tip
   with spring ``k_out`` (the workpiece); minimise ``u_y(out)`` (closing is negative).
+
+:func:`refine` puts any of them on a finer mesh of the same domain (the evaluation of finished
+parts, ``docs/benchmarks_linear.md``).
 """
 
 from __future__ import annotations
@@ -28,7 +31,7 @@ import numpy as np
 
 from fem_jax.mesh import StructuredMesh
 
-__all__ = ["Material", "Problem", "mbb_beam", "force_inverter", "compliant_gripper"]
+__all__ = ["Material", "Problem", "mbb_beam", "force_inverter", "compliant_gripper", "refine"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -203,3 +206,44 @@ def compliant_gripper(nelx: int = 80, nely: int = 40, volfrac: float = 0.3, *, k
     solid[n_gap:n_gap + n_pad, nelx - n_jaw:] = True
     return Problem("compliant_gripper", mesh, fixed, load, springs, output, "mechanism",
                    float(volfrac), void, solid, material or Material(), din, dout)
+
+
+def refine(problem: Problem, factor: int) -> Problem:
+    """The same physical problem on a mesh ``factor`` times finer in each direction (same
+    domain, elements ``1 / factor`` the size).
+
+    Point loads, springs and the output selector stay on the node at the same position; a
+    support keeps its extent (a DOF component held at both ends of a coarse element edge is held
+    at every fine node along it, an isolated held node stays one node); passive elements cover
+    the same area. Material and volume fraction are unchanged.
+    """
+    if not (isinstance(factor, int) and factor >= 1):
+        raise ValueError(f"refine: factor must be an integer >= 1, got {factor!r}")
+    m = problem.mesh
+    fine = StructuredMesh(factor * m.nelx, factor * m.nely, m.width, m.height, m.x0, m.y0)
+    iy, ix = np.divmod(np.arange(m.n_nodes), m.nelx + 1)
+    node = factor * iy * (fine.nelx + 1) + factor * ix  # coarse node -> fine node
+
+    def point(vector):
+        out = np.zeros(fine.n_dofs, vector.dtype)
+        for c in range(2):
+            out[2 * node + c] = vector[c::2]
+        return out
+
+    fixed = point(problem.fixed)
+    held = problem.fixed.reshape(m.nely + 1, m.nelx + 1, 2)
+    k = np.arange(factor + 1)
+    for c in range(2):
+        gy, gx = np.nonzero(held[:, :-1, c] & held[:, 1:, c])  # horizontal edges
+        fixed[2 * ((factor * gy)[:, None] * (fine.nelx + 1) + factor * gx[:, None] + k) + c] = True
+        gy, gx = np.nonzero(held[:-1, :, c] & held[1:, :, c])  # vertical edges
+        fixed[2 * ((factor * gy[:, None] + k) * (fine.nelx + 1) + factor * gx[:, None]) + c] = True
+    block = np.ones((factor, factor), bool)
+
+    def dof(d):
+        return -1 if d < 0 else int(2 * node[d // 2] + d % 2)
+
+    return Problem(problem.name, fine, fixed, point(problem.load), point(problem.springs),
+                   point(problem.output), problem.kind, problem.volfrac,
+                   np.kron(problem.passive_void, block), np.kron(problem.passive_solid, block),
+                   problem.material, dof(problem.input_dof), dof(problem.output_dof))

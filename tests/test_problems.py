@@ -83,3 +83,40 @@ def test_problem_arrays_are_read_only():
     p = problems.mbb_beam(6, 3)
     with pytest.raises(ValueError):
         p.load[0] = 1.0
+
+
+@pytest.mark.parametrize("make, coarse, fine", [
+    (problems.mbb_beam, (6, 2), (12, 4)), (problems.mbb_beam, (6, 2), (24, 8)),
+    (problems.compliant_gripper, (40, 20), (80, 40))])
+def test_refine_is_the_problem_built_at_the_finer_size(make, coarse, fine):
+    """Refining a problem of unit elements gives the problem built on the finer grid (its
+    supports, loads, springs, output and passives at the same places; the domain is scaled,
+    which 2D linear elasticity does not see): the same arrays, and the same objective of a
+    uniform design."""
+    import jax.numpy as jnp
+
+    from fem_jax import linear
+
+    refined = problems.refine(make(*coarse), fine[0] // coarse[0])
+    built = make(*fine)
+    for name in ("fixed", "load", "springs", "output", "passive_void", "passive_solid"):
+        np.testing.assert_array_equal(getattr(refined, name), getattr(built, name), err_msg=name)
+    assert (refined.input_dof, refined.output_dof) == (built.input_dof, built.output_dof)
+    assert refined.mesh.width == make(*coarse).mesh.width  # same domain, smaller elements
+    rho = jnp.full(built.mesh.shape, 0.5)
+    np.testing.assert_allclose(float(linear.objective(refined, rho)),
+                               float(linear.objective(built, rho)), rtol=1e-10)
+
+
+def test_refine_keeps_a_support_s_extent():
+    """The inverter clamps the two lowest nodes of its left edge (one element edge): refined
+    by 3, the four fine nodes along that edge are clamped; factor 1 changes nothing."""
+    p = problems.force_inverter(8, 4)
+    r = problems.refine(p, 3)
+    clamped = np.nonzero(r.fixed.reshape(-1, 2).all(axis=1))[0]
+    np.testing.assert_array_equal(r.mesh.coords[clamped], [[0, 0], [0, 1 / 3], [0, 2 / 3],
+                                                           [0, 1]])
+    same = problems.refine(p, 1)
+    np.testing.assert_array_equal(same.fixed, p.fixed)
+    with pytest.raises(ValueError, match="factor"):
+        problems.refine(p, 0)
