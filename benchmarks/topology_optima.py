@@ -45,11 +45,13 @@ from pdns_jax.tasks import make_task  # noqa: E402
 ROOT = Path(__file__).parent.parent
 
 
-def graph_optimum(name, generations, pop, seed, gradient_steps=0):
-    """Best feasible graph design of a PDNS run: (objective, nodes, alive, task, seconds)."""
+def graph_optimum(name, generations, pop, seed, gradient_steps=0, overrides=()):
+    """Best feasible graph design of a PDNS run: (objective, nodes, alive, task, seconds);
+    ``overrides``: more ``section.key=value`` settings of the problem's config."""
     config = config_lib.load(ROOT / "configs" / f"{name}.toml", [
         f"algorithm.pop_size={pop}", f"algorithm.n_offspring={pop}", f"run.seed={seed}",
-        f"budget.generations={generations}", f"algorithm.gradient_steps={gradient_steps}"])
+        f"budget.generations={generations}", f"algorithm.gradient_steps={gradient_steps}",
+        *overrides])
     task = make_task(config)
     engine = build_engine(config, task)
     evaluate = evaluator(task)
@@ -129,6 +131,8 @@ def main(argv=None):
     parser.add_argument("--simp-iter", type=int, default=200)
     parser.add_argument("--gradient-steps", type=int, default=0,
                         help="also run gradient-assisted PDNS with this many Adam steps")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="a config override for the graph runs, e.g. genotype.th_max=6")
     parser.add_argument("--refine", type=int, default=4,
                         help="mesh refinement of the 0/1 part evaluation")
     parser.add_argument("--out", default="docs/img")
@@ -136,7 +140,7 @@ def main(argv=None):
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     print(f"jax {jax.__version__}, {jax.devices()[0].platform}, load {os.getloadavg()[0]:.1f}; "
-          f"PDNS pop {args.pop} x {args.generations} generations")
+          f"PDNS pop {args.pop} x {args.generations} generations; overrides {args.set}")
     print(f"{'problem':>9} {'mesh':>6} {'V*':>4} {'variant':>9} {'FEM solves':>10} "
           f"{'SIMP':>11} {'graph':>11} {'ratio':>6} {'SIMP s':>7} {'graph s':>8} | parts x"
           f"{args.refine}: {'SIMP':>11} {'graph':>11} {'ratio':>6} {'vol S':>5} {'vol G':>5}")
@@ -149,7 +153,7 @@ def main(argv=None):
         res = None
         for label, steps, gens in variants:
             f_graph, nodes, alive, task, t_graph = graph_optimum(name, gens, args.pop, args.seed,
-                                                                steps)
+                                                                steps, args.set)
             if res is None:
                 res = simp(task.problem, n_iter=args.simp_iter)
             ratio = f_graph / res.objective

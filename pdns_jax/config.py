@@ -48,6 +48,9 @@ class GenotypeConfig:
     d_max: float = _field(0.4, lo=0.0, hi=1.0, lo_open=True, doc="edge-rule threshold")
     th_max: float = _field(3.0, lo=0.0, lo_open=True, doc="maximum beam thickness (elements)")
     n_init: int = _field(20, lo=1, doc="alive free nodes of the initial designs")
+    init: str = _field("uniform", choices=("uniform", "chains"),
+                       doc="initial node positions: uniform, or along chains between the "
+                           "boundary-condition nodes")
 
 
 @dataclasses.dataclass

@@ -129,6 +129,79 @@ def random_population(
     return enforce_fixed(Population(nodes, alive), space)
 
 
+def chain_population(
+    key: jax.Array, space: DesignSpace, pop_size: int, n_alive: int, n_chains: int = 3
+) -> Population:
+    """``pop_size`` designs whose ``n_alive`` free alive nodes lie along ``n_chains`` chains,
+    each from one boundary-condition node through a random waypoint to another (a bent path),
+    nodes evenly spaced along it (spacing ``delta``) with a small jitter. The waypoint is off
+    the straight line by at most what keeps ``delta <= d_max L / 2``, so a chain of ``c`` nodes
+    links its two ends whenever they are less than ``(c + 1) d_max L / 2`` apart. Distance weights
+    ``w_d = sqrt(d_max - 1.5 delta / L)`` (``L`` the domain diagonal) put consecutive nodes of a
+    chain below the edge rule's threshold by ``delta / 2L`` and the next but one above it by as
+    much, so a chain links as a chain, not as a dense mesh (a chain's end nodes get ``(d_max -
+    1.5 delta / L) / w_end`` with ``w_end`` the boundary node's weight, the same margin
+    towards it); thickness weights in [0.3, 0.8] (no chain
+    starts with a hair-thin link). Needs at least two boundary-condition nodes; the dead free rows
+    are uniform like :func:`random_population`'s.
+    """
+    if space.n_fixed < 2:
+        raise ValueError(f"chain initialisation needs >= 2 boundary-condition nodes, got "
+                         f"{space.n_fixed}")
+    if not (isinstance(n_chains, (int, np.integer)) and n_chains >= 1):
+        raise ValueError(f"n_chains must be an integer >= 1, got {n_chains!r}")
+    base = random_population(key, space, pop_size, n_alive)
+    chain = np.arange(n_alive) % n_chains  # static: node i lies on chain i % n_chains
+    rank = np.arange(n_alive) // n_chains
+    per_chain = np.bincount(chain, minlength=n_chains)
+    count = per_chain[chain]
+    s = jnp.asarray((rank + 1) / (count + 1))  # arc-length fraction along its chain
+    fixed = jnp.asarray(space.fixed_array()[:, :2])
+    fixed_w = jnp.asarray(space.fixed_array()[:, 2])
+    end = jnp.asarray((rank == 0) | (rank == count - 1))
+    n_fixed = space.n_fixed
+    xmin, xmax, ymin, ymax = space.bounds
+    extent = jnp.asarray([xmax - xmin, ymax - ymin])
+    diagonal = float(np.hypot(xmax - xmin, ymax - ymin))
+
+    def one(k):
+        k_ends, k_way, k_jit, k_w = jax.random.split(k, 4)
+        a = jax.random.randint(k_ends, (n_chains,), 0, n_fixed)
+        b = (a + jax.random.randint(jax.random.fold_in(k_ends, 1), (n_chains,), 1, n_fixed)) \
+            % n_fixed
+        pa, pb = fixed[a] * extent, fixed[b] * extent  # mm from the domain's corner
+        span = jnp.linalg.norm(pb - pa, axis=-1)
+        reach = (per_chain + 1) * 0.5 * space.d_max * diagonal  # longest path that links
+        offset = jnp.sqrt(jnp.maximum((0.5 * reach) ** 2 - (0.5 * span) ** 2, 0.0))
+        along = (pb - pa) / jnp.maximum(span, 1e-12)[:, None]
+        side = jnp.stack([-along[:, 1], along[:, 0]], axis=-1)
+        h = offset * jax.random.uniform(k_way, (n_chains,), jnp.float64, -1.0, 1.0)
+        way = jnp.clip((0.5 * (pa + pb) + h[:, None] * side) / extent, 0.0, 1.0)
+        p, w, q = fixed[a][chain], way[chain], fixed[b][chain]
+        l1 = jnp.linalg.norm((w - p) * extent, axis=-1)  # mm
+        l2 = jnp.linalg.norm((q - w) * extent, axis=-1)
+        t = s * (l1 + l2)
+        first = t <= l1
+        xy = jnp.where(first[:, None], p + (t / jnp.maximum(l1, 1e-12))[:, None] * (w - p),
+                       w + ((t - l1) / jnp.maximum(l2, 1e-12))[:, None] * (q - w))
+        xy = jnp.clip(xy + 0.005 * jax.random.normal(k_jit, xy.shape, jnp.float64), 0.0, 1.0)
+        spacing = (l1 + l2) / (count + 1)
+        slack = jnp.clip(space.d_max - 1.5 * spacing / diagonal, 0.0, 1.0)
+        w_end = jnp.minimum(slack / jnp.maximum(jnp.minimum(fixed_w[a], fixed_w[b])[chain],
+                                                1e-12), 1.0)
+        w_d = jnp.where(end, jnp.minimum(w_end, jnp.sqrt(slack)), jnp.sqrt(slack))
+        w_th = 0.3 + 0.5 * jax.random.uniform(k_w, (n_alive,), dtype=jnp.float64)
+        return xy, jnp.stack([w_d, w_th], axis=-1)
+
+    xy, weights = jax.vmap(one)(jax.random.split(jax.random.fold_in(key, 7), pop_size))
+    # The alive free rows of ``base`` take the chain nodes, in row order.
+    free_alive = base.alive[:, n_fixed:]
+    order = jnp.argsort(~free_alive, axis=1, stable=True)[:, :n_alive] + n_fixed  # [P, n_alive]
+    rows = jnp.arange(pop_size)[:, None]
+    nodes = base.nodes.at[rows, order, :2].set(xy).at[rows, order, 2:].set(weights)
+    return Population(nodes, base.alive)
+
+
 def enforce_fixed(pop: Population, space: DesignSpace) -> Population:
     """Write the fixed genes into rows ``0 .. n_fixed-1`` and mark them alive (any batch shape)."""
     if space.n_fixed == 0:

@@ -33,7 +33,7 @@ import pdns_jax
 from pdns_jax import config as config_lib
 from pdns_jax.checkpoint import Checkpointer, CheckpointError
 from pdns_jax.engine import PDNS, EngineState, front_mask
-from pdns_jax.genotype import Population, random_population
+from pdns_jax.genotype import Population, chain_population, random_population
 from pdns_jax.metrics import HypervolumeReference
 from pdns_jax.operators import GraphVariation, graph_variation
 from pdns_jax.parallel import shard_batch
@@ -94,7 +94,8 @@ def initial_state(config, task, engine, evaluate, *, shape_only: bool = False) -
     key = jax.random.key(config.run.seed)
     k_pop, k_run = jax.random.split(key)
     n = config.algorithm.pop_size
-    pop = random_population(k_pop, task.space, n, config.genotype.n_init)
+    make = chain_population if config.genotype.init == "chains" else random_population
+    pop = make(k_pop, task.space, n, config.genotype.n_init)
     init = jax.jit(lambda pop, ev: engine.init_evaluated(k_run, _tracked(pop, ev), ev.objectives,
                                                          ev.descriptors, ev.constraints))
     if shape_only:

@@ -67,3 +67,42 @@ def test_bad_init_arguments(space):
         random_population(jax.random.key(0), space, 0, 3)
     with pytest.raises(ValueError, match="outside bounds"):
         DesignSpace.with_fixed_points(8, (0, 1, 0, 1), [(2.0, 0.5)])
+
+
+@pytest.mark.parametrize("n_alive, n_chains", [(20, 3), (9, 1), (16, 2)])
+def test_chain_population_links_the_boundary_nodes(n_alive, n_chains):
+    """Chains on the MBB design space (load corner to roller): valid genotypes with the fixed
+    rows in place; every design's graph links both boundary nodes (against about half of the
+    uniform designs), and a chain is a chain: each node links to few others, not to all in
+    reach."""
+    from pdns_jax import config as config_lib
+    from pdns_jax.genotype import chain_population
+    from pdns_jax.graph import decode_graph, reachable
+    from pdns_jax.tasks import make_task
+
+    task = make_task(config_lib.load("configs/mbb.toml", []))
+    space = task.space
+    pop = chain_population(jax.random.key(1), space, 16, n_alive, n_chains)
+    validate_population(pop, space)
+    np.testing.assert_array_equal(pop.alive.sum(axis=1), space.n_fixed + n_alive)
+
+    def linked(nodes, alive):
+        g = decode_graph(nodes, alive, space)
+        seeds = np.arange(space.n_max) == 0
+        return np.asarray(reachable(g.adjacency, seeds))[1], np.asarray(g.adjacency).sum(1)
+
+    links = [linked(n, a) for n, a in zip(pop.nodes, pop.alive, strict=True)]
+    assert all(ok for ok, _ in links)
+    degree = np.concatenate([d[np.asarray(a)] for (_, d), a in zip(links, pop.alive,
+                                                                   strict=True)])
+    assert np.median(degree) <= 6
+    uniform = random_population(jax.random.key(1), space, 16, n_alive)
+    assert sum(linked(n, a)[0] for n, a in zip(uniform.nodes, uniform.alive, strict=True)) < 16
+
+
+def test_chain_population_needs_two_boundary_nodes():
+    from pdns_jax.genotype import chain_population
+
+    one = DesignSpace.with_fixed_points(8, (0.0, 10.0, 0.0, 10.0), [(0.0, 0.0)])
+    with pytest.raises(ValueError, match="boundary"):
+        chain_population(jax.random.key(0), one, 4, 3)
