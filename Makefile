@@ -12,7 +12,7 @@ $(VENV)/.installed: pyproject.toml
 install: $(VENV)/.installed
 
 test: $(VENV)/.installed
-	$(PY) -m pytest -x -p no:cacheprovider -n auto --dist loadfile
+	$(PY) -m pytest -x -p no:cacheprovider -n auto --dist loadfile --durations=25
 
 demo: $(VENV)/.installed
 	rm -rf demo_out
