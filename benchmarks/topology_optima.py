@@ -33,6 +33,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from fem_jax.linear import volume_fraction  # noqa: E402
 from fem_jax.problems import refine  # noqa: E402
 from fem_jax.topopt import simp  # noqa: E402
 from pdns_jax import config as config_lib  # noqa: E402
@@ -111,15 +112,17 @@ def draw(ax, task, nodes, alive, simp_rho, title):
 
 
 def parts(task, nodes, alive, simp_rho, factor):
-    """Objectives and volume fractions of both designs as 0/1 parts on the refined problem:
-    ``(simp, graph, simp volume, graph volume)``."""
+    """Objectives and volume fractions (passive elements imposed) of both designs as 0/1 parts
+    on the refined problem: ``(simp, graph, simp volume, graph volume)``."""
     fine = refine(task.problem, factor)
-    s_part = simp_part(simp_rho, task.problem.mesh, fine.mesh)
+    s_part = simp_part(simp_rho, task.problem.mesh, fine.mesh, fine.passive_solid,
+                       fine.passive_void)
+    s_vol = float(volume_fraction(fine, s_part.astype(float)))
     if nodes is None:
-        return part_objective(fine, s_part), np.inf, float(s_part.mean()), np.nan
+        return part_objective(fine, s_part), np.inf, s_vol, np.nan
     g_part = graph_part(decode_graph(nodes, alive, task.space), fine.mesh)
-    return (part_objective(fine, s_part), part_objective(fine, g_part), float(s_part.mean()),
-            float(g_part.mean()))
+    return (part_objective(fine, s_part), part_objective(fine, g_part), s_vol,
+            float(volume_fraction(fine, g_part.astype(float))))
 
 
 def main(argv=None):

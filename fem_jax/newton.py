@@ -152,7 +152,8 @@ def _diagonal(ke, edofs, u):
 
 
 def newton_solve(potential, mesh, linear_solve, data, u0, fixed, u_target,
-                 config: NewtonConfig = NewtonConfig(), force_scale=0.0, skip=False):
+                 config: NewtonConfig = NewtonConfig(), force_scale=0.0, skip=False,
+                 reaction_dofs=None):
     """Minimise ``potential.energy(u, data)`` with ``u = u_target`` on ``fixed`` DOFs.
 
     Args:
@@ -167,6 +168,9 @@ def newton_solve(potential, mesh, linear_solve, data, u0, fixed, u_target,
       u_target: ``[n_dofs]`` prescribed values (read on fixed DOFs only).
       config: static options.
       force_scale: characteristic force (N), e.g. ``||f_ext||``, in the convergence test.
+      reaction_dofs: bool ``[n_dofs]``, the fixed DOFs whose gradient is a reaction force (N)
+        in the convergence test (default: all fixed DOFs; a held rotation, whose gradient is a
+        moment, is left out).
       skip: bool; if true the solve is not attempted (returns ``u0`` with ``INVALID_INPUT``):
         lets a time stepper stop a design that failed earlier without leaving the batch.
 
@@ -178,9 +182,11 @@ def newton_solve(potential, mesh, linear_solve, data, u0, fixed, u_target,
     free = ~fixed
     u_target = jnp.where(fixed, u_target, 0.0).astype(dtype)
 
+    reacting = fixed if reaction_dofs is None else fixed & reaction_dofs
+
     def residual_norms(g):
         return (jnp.linalg.norm(jnp.where(free, g, 0.0)),
-                jnp.linalg.norm(jnp.where(fixed, g, 0.0)))
+                jnp.linalg.norm(jnp.where(reacting, g, 0.0)))
 
     def converged(u, g, slack=1.0):
         gf, gd = residual_norms(g)

@@ -211,7 +211,8 @@ class History(NamedTuple):
       reactions: ``[n_steps, n_pads, 2]`` force each pad applies to the body (N).
       strain_energy, kinetic_energy: ``[n_steps]`` (N mm); kinetic is zero without inertia.
       load_work: ``[n_steps]`` ``f_{n} . u_n`` (N mm), zero without loads.
-      pad_work: ``[n_steps]`` cumulative work of the pads on the body (N mm, trapezoid rule).
+      pad_work: ``[n_steps]`` cumulative work of the pads on the body (N mm, trapezoid rule;
+        moving obstacles' work is not in it).
       u_record: ``[n_steps, n_rec]`` displacement (mm) of ``scene.record_dofs`` after each step.
       iterations, step_status: ``[n_steps]`` Newton iterations and :class:`NewtonStatus`.
       status: int32, ``CONVERGED`` or the status of the first failed step (later steps are not
@@ -277,6 +278,10 @@ def make_simulator(scene: Scene):
     n_seg = 2 * max(scene.n_pads, 1) + 1
     record = jnp.asarray(scene.record_dofs)
     held_object = jnp.asarray(np.zeros(0, bool) if contact is None else contact.object_fixed())
+    # Moving obstacles' rotations are held DOFs whose gradient is a moment (N mm), not a
+    # reaction force: left out of Newton's force scale.
+    dof = np.arange(n1 + n2 + n3)
+    not_angle = None if n3 == 0 else jnp.asarray((dof < n1 + n2) | ((dof - n1 - n2) % 3 != 2))
 
     def full(x_body, fill=0.0):
         """A body vector ``[n1]`` extended over the object's DOFs and the poses ``[n1 + n2 +
@@ -287,6 +292,8 @@ def make_simulator(scene: Scene):
 
     def simulate(densities, dirichlet_path, load_path=None, u0=None, v0=None, pose_path=None):
         n_steps = dirichlet_path.shape[0]
+        if pose_path is not None:
+            pose_path = jnp.asarray(pose_path)
         if (pose_path is not None) != (n3 > 0):
             raise ValueError(f"pose_path must be given iff the scene has moving obstacles "
                              f"({n3 // 3} here)")
@@ -372,7 +379,8 @@ def make_simulator(scene: Scene):
 
         def newton(data, u, target, force_scale, skip):
             return newton_solve(potential, solver_mesh, solve, data, u, fixed, target,
-                                scene.newton, force_scale=force_scale, skip=skip)
+                                scene.newton, force_scale=force_scale, skip=skip,
+                                reaction_dofs=not_angle)
 
         def solve_step(data, u, target, force_scale, alive):
             """Newton for one load step; with friction, repeated with refreshed lagged state.

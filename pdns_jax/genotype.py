@@ -141,9 +141,9 @@ def chain_population(
     chain below the edge rule's threshold by ``delta / 2L`` and the next but one above it by as
     much, so a chain links as a chain, not as a dense mesh (a chain's end nodes get ``(d_max -
     1.5 delta / L) / w_end`` with ``w_end`` the boundary node's weight, the same margin
-    towards it); thickness weights in [0.3, 0.8] (no chain
-    starts with a hair-thin link). Needs at least two boundary-condition nodes; the dead free rows
-    are uniform like :func:`random_population`'s.
+    towards it; they may then also reach the next but one node); thickness weights in
+    [0.3, 0.8] (no chain starts with a hair-thin link). Needs at least two boundary-condition
+    nodes; the dead free rows are uniform like :func:`random_population`'s.
     """
     if space.n_fixed < 2:
         raise ValueError(f"chain initialisation needs >= 2 boundary-condition nodes, got "

@@ -9,7 +9,7 @@ decides the comparison.
 * :func:`graph_part`: an element of the fine mesh is solid when the design's exact geometry
   (the union of its beams, Shapely) covers more than half of it.
 * :func:`simp_part`: the SIMP field interpolated bilinearly to the fine element centres and
-  thresholded at the level that keeps its volume fraction.
+  thresholded at the level that keeps its volume fraction, passive elements as they are.
 
 Host-side (NumPy/Shapely).
 """
@@ -17,6 +17,7 @@ Host-side (NumPy/Shapely).
 from __future__ import annotations
 
 import numpy as np
+import shapely
 
 from fem_jax import linear
 from fem_jax.mesh import StructuredMesh
@@ -30,18 +31,26 @@ __all__ = ["graph_part", "simp_part", "interpolate", "part_objective"]
 
 def graph_part(graph: Graph, mesh: StructuredMesh) -> np.ndarray:
     """bool ``[nely, nelx]``: elements of ``mesh`` more than half covered by the graph's
-    beams (all solid-free when the graph has no beam)."""
+    beams (all void when the graph has no beam or none of it lies on the mesh)."""
     shape = topology(type(graph)(*(np.asarray(x) for x in graph)))
-    if shape.is_empty:
+    box = shapely.box(mesh.x0, mesh.y0, mesh.x0 + mesh.width, mesh.y0 + mesh.height)
+    if shape.is_empty or shape.intersection(box).area <= 0:
         return np.zeros(mesh.shape, bool)
     return admissible_fraction(mesh, shape) > 0.5
 
 
-def simp_part(rho: np.ndarray, coarse: StructuredMesh, fine: StructuredMesh) -> np.ndarray:
+def simp_part(rho: np.ndarray, coarse: StructuredMesh, fine: StructuredMesh,
+              passive_solid=None, passive_void=None) -> np.ndarray:
     """bool ``[nely, nelx]`` of ``fine``: the field ``rho [coarse.nely, coarse.nelx]`` (in
     [0, 1]) interpolated to ``fine`` (:func:`interpolate`) and thresholded so that the part's
-    volume fraction is ``mean(rho)`` (to one fine element; the densest elements are solid)."""
+    volume fraction is ``mean(rho)`` (to one fine element; the densest elements are solid).
+    ``passive_solid`` / ``passive_void`` (bool, ``fine``'s shape) are solid / void whatever the
+    field; the threshold picks among the other elements."""
     field = interpolate(rho, coarse, fine)
+    if passive_solid is not None:
+        field = np.where(passive_solid, np.inf, field)
+    if passive_void is not None:
+        field = np.where(passive_void, -np.inf, field)
     n_solid = int(round(np.mean(rho) * field.size))
     part = np.zeros(field.size, bool)
     part[np.argsort(-field, axis=None, kind="stable")[:n_solid]] = True

@@ -2,6 +2,7 @@
 the obstacle's frame, the body-pose Hessian, the step filter along a moving obstacle, and
 simulations held against frame invariance, equilibrium, Coulomb's law and momentum."""
 
+import dataclasses
 import functools
 
 import jax
@@ -15,7 +16,7 @@ from fem_jax.materials import Material
 from fem_jax.mesh import StructuredMesh
 from fem_jax.newton import NewtonStatus
 from fem_jax.potential import CoupledHessian
-from fem_jax.simulate import Scene, make_simulator
+from fem_jax.simulate import Scene, make_simulator, pad_dirichlet
 
 MAT = Material(E=1.5, nu=0.45, thickness=1.0)
 BODY = StructuredMesh(4, 2, 4.0, 2.0)  # h = 1 mm, dhat = 0.1 mm
@@ -31,12 +32,14 @@ def _rest_of(world, pose):
     t, r = np.asarray(pose[:2]), _rot(pose[2])
     if isinstance(world, Polygon):  # the anchor (vertex mean) moves by t
         c = world.vertices.mean(axis=0)
-        return Polygon(c - t + (world.vertices - c) @ r, mu=world.mu)
+        return Polygon(c - t + (world.vertices - c) @ r, mu=world.mu, is_object=world.is_object)
     if isinstance(world, Disc):
-        return Disc(tuple(np.asarray(world.centre) - t), world.radius, mu=world.mu)
+        return Disc(tuple(np.asarray(world.centre) - t), world.radius, mu=world.mu,
+                    is_object=world.is_object)
     n_w = np.asarray(world.normal)
     n_r = r.T @ n_w
-    return Wall(tuple(n_r), (world.offset - n_w @ t) / (n_w @ n_r), mu=world.mu)
+    return Wall(tuple(n_r), (world.offset - n_w @ t) / (n_w @ n_r), mu=world.mu,
+                is_object=world.is_object)
 
 
 def _data(term, n_u, cap=16):
@@ -80,6 +83,37 @@ def test_moving_obstacle_is_the_obstacle_carried_by_its_pose(name, pose):
     np.testing.assert_allclose(m[4], p[4], rtol=1e-9, atol=1e-12)  # force on the obstacle
 
 
+@pytest.mark.parametrize("name", list(_WORLD))
+def test_friction_against_a_moving_obstacle_is_that_of_the_placed_one(name):
+    """Rough obstacles (mu = 0.4) carried by a rotated pose: the lagged friction state frozen
+    at one configuration, then the body slid along them; barrier plus friction energy, its
+    gradient and the friction force equal those of the obstacle placed there."""
+    pose = (-1.0, 0.5, 0.4)
+    world = dataclasses.replace(_WORLD[name], mu=0.4, is_object=True)
+    moved = ContactTerm.create(BODY, ContactModel((_rest_of(world, pose),), moving=(0,)), MAT)
+    placed = ContactTerm.create(BODY, ContactModel((world,)), MAT)
+    u0 = 0.005 * jax.random.normal(jax.random.PRNGKey(4), (BODY.n_dofs,), jnp.float64)
+    slide = jnp.tile(jnp.array([0.03, 0.0]), BODY.n_nodes)
+    m = _slid(moved, jnp.concatenate([u0, jnp.asarray(pose)]),
+              jnp.concatenate([slide, jnp.zeros(3)]), BODY.n_dofs + 3)
+    p = _slid(placed, u0, slide, BODY.n_dofs)
+    assert float(jnp.linalg.norm(p[2])) > 0  # friction acts
+    np.testing.assert_allclose(float(m[0]), float(p[0]), rtol=1e-10)
+    np.testing.assert_allclose(m[1][: BODY.n_dofs], p[1], rtol=1e-9,
+                               atol=1e-12 * float(jnp.abs(p[1]).max()))
+    np.testing.assert_allclose(m[2], p[2], rtol=1e-9, atol=1e-12)
+
+
+@functools.partial(jax.jit, static_argnums=(0, 3))
+def _slid(term, u0, du, n_u):
+    data = _data(term, n_u)
+    c = dict(data["contact"], u_ref=u0)
+    lam, beta, tangent = term.lagged_friction(u0, c)
+    data = {"contact": dict(c, lam=lam, beta=beta, tangent=tangent)}
+    e, g = jax.value_and_grad(term.energy)(u0 + du, data)
+    return e, g, term.outputs(u0 + du, data["contact"])["force_tangential"]
+
+
 @functools.partial(jax.jit, static_argnums=0)
 def _probe(term, u, data):
     c = data["contact"]
@@ -114,19 +148,22 @@ def test_body_pose_blocks_are_the_exact_hessian():
     np.testing.assert_allclose(dense, ref, rtol=1e-9, atol=1e-9 * np.abs(ref).max())
 
 
-@pytest.mark.parametrize("motion", ["translation", "rotation"])
+@pytest.mark.parametrize("motion", ["translation", "rotation", "both"])
 @pytest.mark.parametrize("reach", [0.2, 1.0, 3.0])
 def test_step_filter_stops_a_moving_obstacle_before_impact(motion, reach):
-    """A sliver swept through the resting body in one step (translated down, or rotated about
-    its far end): the step filter's fraction ends before the first contact, found by dense
-    sampling of the path, and leaves the pairs apart; ``reach`` scales the step across the
-    impact (short of it, and beyond)."""
+    """A sliver swept through the body in one step (translated down onto the resting body,
+    rotated about its centre, or translated down while the body moves up to meet it): the step
+    filter's fraction ends before the first contact, found by dense sampling of the path, and
+    leaves the pairs apart; ``reach`` scales the step across the impact (short of it, and
+    beyond)."""
     sliver = Polygon(np.array([[-1.0, 2.5], [5.0, 2.5], [5.0, 2.55], [-1.0, 2.55]]))
     term = ContactTerm.create(BODY, ContactModel((sliver,), moving=(0,)), MAT)
     n = BODY.n_dofs
     data = _data(term, n + 3)
-    step = {"translation": [0.0, -1.5, 0.0], "rotation": [0.0, 0.0, 0.5]}[motion]
-    du = jnp.concatenate([jnp.zeros(n), reach * jnp.asarray(step)])
+    step = {"translation": [0.0, -1.5, 0.0], "rotation": [0.0, 0.0, 0.5],
+            "both": [0.0, -0.75, 0.0]}[motion]
+    body = jnp.tile(jnp.array([0.0, 0.75 if motion == "both" else 0.0]), BODY.n_nodes)
+    du = reach * jnp.concatenate([body, jnp.asarray(step)])
     u0 = jnp.zeros(n + 3)
     alpha = float(jax.jit(term.max_step)(u0, du, data))
     ts = np.linspace(0.0, 1.0, 1001)
@@ -259,3 +296,37 @@ def test_pose_path_is_checked():
         make_simulator(scene)(rho, path, pose_path=jnp.zeros((2, 3)))
     with pytest.raises(ValueError, match="pose_path"):
         make_simulator(fixed)(rho, path, pose_path=jnp.zeros((2, 1, 3)))
+
+
+def test_moving_obstacles_beside_a_soft_object():
+    """The full layout ``u = [body, soft object, two poses]``: a block pressed by its top pad
+    onto a soft half-disc while a rigid disc is driven into its side and a far wall moves too.
+    Equilibrium of the block (the pad's reaction is the force on the soft object plus the force
+    on the moving disc) and the soft object's own history check the DOF offsets of every
+    part."""
+    from fem_jax.contact.soft import SoftDisc
+
+    mesh = StructuredMesh(8, 4, 4.0, 2.0, -2.0, 0.0)
+    soft = SoftDisc((0.0, -3.025), 3.0, Material(E=0.5, nu=0.45, thickness=1.0), n_radial=4)
+    side = Disc((2.0 + 1.0 + 0.025, 1.0), 1.0)
+    far = Wall((-1.0, 0.0), -20.0)  # x = 20, never reached
+    model = ContactModel((far, side), soft=soft, moving=(1, 0))
+    n = 4
+    tr = np.zeros((n, 1, 2))
+    tr[:, 0, 1] = -0.1 * np.arange(1, n + 1)
+    dirichlet, pad, path = pad_dirichlet(mesh, [mesh.edge_nodes("top")], tr)
+    poses = np.zeros((n, 2, 3))
+    poses[:, 0, 0] = -0.04 * np.arange(1, n + 1)  # the side disc moves in along -x
+    poses[:, 1, 1] = 0.5 * np.arange(1, n + 1)  # the far wall slides along itself
+    h = jax.jit(make_simulator(Scene(mesh, dirichlet, pad, 1, MAT, contact=model)))(
+        jnp.ones(mesh.shape), jnp.asarray(path), pose_path=jnp.asarray(poses))
+    assert int(h.status) == NewtonStatus.CONVERGED
+    c = h.contact
+    assert np.all(np.asarray(c.min_distance) > 0)
+    on_disc = np.asarray(c.obstacle_force[:, 0, :2])
+    assert on_disc[-1, 0] > 1e-3  # the body pushes back on the disc, along +x
+    np.testing.assert_allclose(np.asarray(c.obstacle_force[:, 1]), 0.0, atol=1e-12)
+    total = np.asarray(c.force_normal + c.force_tangential)  # soft object + side disc
+    np.testing.assert_allclose(np.asarray(h.reactions[:, 0]), total, rtol=1e-6, atol=1e-8)
+    assert np.all(np.asarray(c.object_energy)[1:] > 0)
+    assert np.asarray(c.object_u).shape == (soft.mesh.n_dofs,)

@@ -86,18 +86,18 @@ def test_chain_population_links_the_boundary_nodes(n_alive, n_chains):
     validate_population(pop, space)
     np.testing.assert_array_equal(pop.alive.sum(axis=1), space.n_fixed + n_alive)
 
+    @jax.jit
+    @jax.vmap
     def linked(nodes, alive):
         g = decode_graph(nodes, alive, space)
-        seeds = np.arange(space.n_max) == 0
-        return np.asarray(reachable(g.adjacency, seeds))[1], np.asarray(g.adjacency).sum(1)
+        seeds = jax.numpy.arange(space.n_max) == 0
+        return reachable(g.adjacency, seeds)[1], g.adjacency.sum(1)
 
-    links = [linked(n, a) for n, a in zip(pop.nodes, pop.alive, strict=True)]
-    assert all(ok for ok, _ in links)
-    degree = np.concatenate([d[np.asarray(a)] for (_, d), a in zip(links, pop.alive,
-                                                                   strict=True)])
-    assert np.median(degree) <= 6
+    ok, degree = (np.asarray(x) for x in linked(pop.nodes, pop.alive))
+    assert ok.all()
+    assert np.median(degree[np.asarray(pop.alive)]) <= 6
     uniform = random_population(jax.random.key(1), space, 16, n_alive)
-    assert sum(linked(n, a)[0] for n, a in zip(uniform.nodes, uniform.alive, strict=True)) < 16
+    assert np.asarray(linked(uniform.nodes, uniform.alive)[0]).sum() < 16
 
 
 def test_chain_population_needs_two_boundary_nodes():
