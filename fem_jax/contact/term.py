@@ -254,11 +254,15 @@ class ContactTerm:
     def _concat(self, method, *args):
         return jnp.concatenate([getattr(o, method)(*args) for o in self.model.obstacles])
 
+    def _in_frames(self, pa, pb, poses):
+        """``[(obstacle, pa, pb), ...]``: the segment's end points in each obstacle's frame."""
+        return [(o, self._to_frame(i, pa, poses), self._to_frame(i, pb, poses))
+                for i, o in enumerate(self.model.obstacles)]
+
     def _per_obstacle(self, method, pa, pb, poses):
         """``method(pa, pb)`` of every obstacle in its own frame, concatenated ``[K]``."""
-        return jnp.concatenate([getattr(o, method)(self._to_frame(i, pa, poses),
-                                                   self._to_frame(i, pb, poses))
-                                for i, o in enumerate(self.model.obstacles)])
+        return jnp.concatenate([getattr(o, method)(qa, qb)
+                                for o, qa, qb in self._in_frames(pa, pb, poses)])
 
     def _segment_energy(self, ue, ue_ref, element, local, length, mask, kappa, lam, beta, tang,
                         poses, poses_ref):
@@ -410,8 +414,7 @@ class ContactTerm:
         return jax.vmap(one)(ue, c["element"], c["local"], c["length"], c["mask"])
 
     def _frames(self, pa, pb, poses):
-        parts = [o.frames(self._to_frame(i, pa, poses), self._to_frame(i, pb, poses))
-                 for i, o in enumerate(self.model.obstacles)]
+        parts = [o.frames(qa, qb) for o, qa, qb in self._in_frames(pa, pb, poses)]
         return (jnp.concatenate([p[0] for p in parts]), jnp.concatenate([p[1] for p in parts]))
 
     def normal_forces(self, u, c):
@@ -471,11 +474,10 @@ class ContactTerm:
 
         def one(ue_s, element, local):
             pa, pb = self._endpoints(ue_s, element, local)
-            hit = []
-            for i, o in enumerate(self.model.obstacles):
-                qa, qb = self._to_frame(i, pa, poses), self._to_frame(i, pb, poses)
-                hit.append(o.inside(qa) | o.inside(qb) | o.crosses(qa, qb))
-            return self._per_obstacle("distances", pa, pb, poses), jnp.any(jnp.stack(hit))
+            ends = self._in_frames(pa, pb, poses)
+            hit = [o.inside(qa) | o.inside(qb) | o.crosses(qa, qb) for o, qa, qb in ends]
+            d = jnp.concatenate([o.distances(qa, qb) for o, qa, qb in ends])
+            return d, jnp.any(jnp.stack(hit))
 
         d, hit = jax.vmap(one)(ue, c["element"], c["local"])
         d = jnp.where(c["mask"][:, None], d, jnp.inf)
