@@ -7,7 +7,11 @@ Prints objective, ratio and wall times, and writes one figure per problem with t
 design's outline drawn over the SIMP density field in grey. With ``--gradient-steps S > 0`` a
 second PDNS variant refines every offspring with ``S`` Adam steps (``pdns_jax.refine``) and
 gets ``generations / (1 + S)`` generations, so both variants use the same number of FEM solves
-(one per evaluation, one per gradient step).
+(one per evaluation, one per gradient step). With ``--polish-steps S --polish-top K
+--polish-rounds R`` a third variant polishes the ``K`` best distinct feasible designs of its
+run (``pdns_jax.polish``: ``R`` rounds of ``S`` projected Adam steps each, beams kept within a
+round, thinned nodes pruned between rounds) and keeps the best; its PDNS run is shortened by
+``ceil(K S R / pop)`` generations, the same budget again.
 
 The same two designs are then evaluated as the finished 0/1 parts they describe, on a mesh
 ``--refine`` times finer (default 4) with the same linear FEM (``pdns_jax.parts``): the graph
@@ -16,7 +20,7 @@ and thresholded at its own volume fraction. "part ratio" is graph / SIMP there; 
 comparison ``docs/benchmarks_linear.md`` reports. ``topology_optima.png`` draws the three
 problems side by side.
 
-    python benchmarks/topology_optima.py --generations 100 --pop 100 --out docs/img
+    python benchmarks/topology_optima.py --generations 300 --pop 100 --out docs/img
 """
 
 from __future__ import annotations
@@ -40,15 +44,19 @@ from pdns_jax import config as config_lib  # noqa: E402
 from pdns_jax.geometry import topology  # noqa: E402
 from pdns_jax.graph import decode_graph  # noqa: E402
 from pdns_jax.parts import graph_part, part_objective, simp_part  # noqa: E402
+from pdns_jax.polish import polisher  # noqa: E402
 from pdns_jax.run import build_engine, evaluator, generation_fn, initial_state  # noqa: E402
 from pdns_jax.tasks import make_task  # noqa: E402
 
 ROOT = Path(__file__).parent.parent
 
 
-def graph_optimum(name, generations, pop, seed, gradient_steps=0, overrides=()):
+def graph_optimum(name, generations, pop, seed, gradient_steps=0, overrides=(),
+                  polish=(0, 0, 1)):
     """Best feasible graph design of a PDNS run: (objective, nodes, alive, task, seconds);
-    ``overrides``: more ``section.key=value`` settings of the problem's config."""
+    ``overrides``: more ``section.key=value`` settings of the problem's config; ``polish``:
+    ``(steps, top, rounds)``, polish the ``top`` best distinct feasible designs and keep the
+    best."""
     config = config_lib.load(ROOT / "configs" / f"{name}.toml", [
         f"algorithm.pop_size={pop}", f"algorithm.n_offspring={pop}", f"run.seed={seed}",
         f"budget.generations={generations}", f"algorithm.gradient_steps={gradient_steps}",
@@ -66,9 +74,18 @@ def graph_optimum(name, generations, pop, seed, gradient_steps=0, overrides=()):
     seconds = time.perf_counter() - t0
     if not ok.any():
         return np.inf, None, None, task, seconds
-    best = np.nonzero(ok)[0][np.argmin(f[ok])]
     g = state.genotypes.population
-    return f[best], np.asarray(g.nodes[best]), np.asarray(g.alive[best]), task, seconds
+    order = np.nonzero(ok)[0][np.argsort(f[ok], kind="stable")]
+    _, first = np.unique(f[order], return_index=True)  # copies of one design polish alike
+    top = order[np.sort(first)][: max(1, polish[1])]
+    nodes, alive, f_top = np.asarray(g.nodes[top]), np.asarray(g.alive[top]), f[top]
+    if polish[0]:
+        nodes, alive, f_top, sound, _ = jax.tree_util.tree_map(np.asarray, jax.jit(
+            polisher(task, polish[0], rounds=polish[2]))(nodes, alive))
+        f_top = np.where(sound, f_top, np.inf)
+        seconds = time.perf_counter() - t0
+    best = int(np.argmin(f_top))
+    return f_top[best], nodes[best], alive[best], task, seconds
 
 
 def figure(task, nodes, alive, simp_rho, title, path):
@@ -134,6 +151,14 @@ def main(argv=None):
     parser.add_argument("--simp-iter", type=int, default=200)
     parser.add_argument("--gradient-steps", type=int, default=0,
                         help="also run gradient-assisted PDNS with this many Adam steps")
+    parser.add_argument("--polish-steps", type=int, default=125,
+                        help="also run PDNS + polish, this many steps per round (0: off)")
+    parser.add_argument("--polish-top", type=int, default=16,
+                        help="designs polished at the end of the polish variant's run")
+    parser.add_argument("--polish-rounds", type=int, default=2,
+                        help="polish rounds, thinned nodes pruned between them")
+    parser.add_argument("--skip-plain", action="store_true",
+                        help="run only the gradient and polish variants")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="a config override for the graph runs, e.g. genotype.th_max=6")
     parser.add_argument("--refine", type=int, default=4,
@@ -149,29 +174,35 @@ def main(argv=None):
           f"{args.refine}: {'SIMP':>11} {'graph':>11} {'ratio':>6} {'vol S':>5} {'vol G':>5}")
     rows = []
     for name in args.problems:
-        variants = [("plain", 0, args.generations)]
+        variants = [] if args.skip_plain else [("plain", 0, args.generations, (0, 0, 1))]
         if args.gradient_steps:
             s = args.gradient_steps
-            variants.append((f"grad x{s}", s, max(1, args.generations // (1 + s))))
+            variants.append((f"grad x{s}", s, max(1, args.generations // (1 + s)), (0, 0, 1)))
+        if args.polish_steps:
+            polish = (args.polish_steps, args.polish_top, args.polish_rounds)
+            gens = args.generations - -(-int(np.prod(polish)) // args.pop)
+            if gens < 1:
+                parser.error("--polish-steps x --polish-top exceeds the run's FEM solves")
+            variants.append(("polish", 0, gens, polish))
         res = None
-        for label, steps, gens in variants:
+        for label, steps, gens, polish in variants:
             f_graph, nodes, alive, task, t_graph = graph_optimum(name, gens, args.pop, args.seed,
-                                                                steps, args.set)
+                                                                steps, args.set, polish)
             if res is None:
                 res = simp(task.problem, n_iter=args.simp_iter)
             ratio = f_graph / res.objective
             mesh = task.problem.mesh
-            solves = args.pop * (1 + gens * (1 + steps))
+            solves = args.pop * (1 + gens * (1 + steps)) + int(np.prod(polish)) * bool(polish[0])
             p_simp, p_graph, v_simp, v_graph = parts(task, nodes, alive, res.rho, args.refine)
             print(f"{name:>9} {f'{mesh.nelx}x{mesh.nely}':>6} {task.problem.volfrac:4.2f} "
                   f"{label:>9} {solves:10d} {res.objective:11.5g} {f_graph:11.5g} {ratio:6.3f} "
                   f"{res.seconds:7.1f} {t_graph:8.1f} | {'':>9}{p_simp:11.5g} {p_graph:11.5g} "
                   f"{p_graph / p_simp:6.3f} {v_simp:5.3f} {v_graph:5.3f}", flush=True)
-            suffix = "" if steps == 0 else "_gradient"
+            suffix = {"plain": "", "polish": "_polish"}.get(label, "_gradient")
             title = (f"{name} ({label}): graph / SIMP {ratio:.2f}, as parts "
                      f"{p_graph / p_simp:.2f}")
             figure(task, nodes, alive, res.rho, title, out / f"topology_{name}{suffix}.png")
-            if steps == 0:
+            if label == ("polish" if args.polish_steps else "plain"):
                 rows.append((task, nodes, alive, res.rho, title))
     if rows:
         panels(rows, out / "topology_optima.png")

@@ -50,11 +50,15 @@ def test_too_many_initial_nodes_names_the_key():
         make_task(load("configs/inverter.toml", ["genotype.n_max=8", "genotype.n_init=6"]))
 
 
-def test_unlinked_designs_are_infeasible():
-    """A design whose graph does not link the boundary nodes is infeasible (1 + excess),
-    whatever its volume; a linked design's constraint is its volume excess. Random MBB designs
-    give both kinds, and their solves are all OK (the status flags bad solves, not the
-    ill-conditioned systems of void-heavy designs)."""
+def test_unlinked_and_truncated_designs_are_infeasible():
+    """A design whose graph does not link the boundary nodes, or whose rasterisation left
+    beams out (overflow), is infeasible (1 + excess), whatever its volume; a sound design's
+    constraint is its volume excess. Random MBB designs give both kinds, and their solves are
+    all OK (the status flags bad solves, not the ill-conditioned systems of void-heavy
+    designs). The same designs on a rasteriser capped at 8 (tile, beam) pairs overflow, and
+    those are infeasible."""
+    import dataclasses
+
     from fem_jax import linear
     from fem_jax.solvers import SolveStatus
     from pdns_jax.genotype import random_population
@@ -70,9 +74,17 @@ def test_unlinked_designs_are_infeasible():
     seed = np.arange(task.space.n_max) == 0
     linked = np.array([bool(reachable(decode_graph(n, a, task.space).adjacency, seed)[
         : task.space.n_fixed].all()) for n, a in zip(pop.nodes, pop.alive, strict=True)])
-    assert linked.any() and (~linked).any()
-    np.testing.assert_allclose(c[~linked], 1.0 + np.maximum(excess[~linked], 0.0), rtol=1e-12)
-    np.testing.assert_allclose(c[linked], excess[linked], rtol=1e-12, atol=1e-15)
+    sound = linked & (np.asarray(ev.overflow) == 0)
+    assert sound.any() and (~linked).any()
+    np.testing.assert_allclose(c[~sound], 1.0 + np.maximum(excess[~sound], 0.0), rtol=1e-12)
+    np.testing.assert_allclose(c[sound], excess[sound], rtol=1e-12, atol=1e-15)
+
+    capped = dataclasses.replace(task, rasteriser=dataclasses.replace(task.rasteriser,
+                                                                      max_pairs=8))
+    ev8 = jax.jit(capped.evaluate)(pop)
+    truncated = linked & (np.asarray(ev8.overflow) > 0)
+    assert truncated.any()
+    assert np.all(np.asarray(ev8.constraints)[truncated] >= 1.0)
 
 
 @pytest.mark.parametrize("name, volume", [("mbb", False), ("mbb", True), ("inverter", False)])

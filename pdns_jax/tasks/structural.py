@@ -6,10 +6,12 @@ problem loads and supports the structure, and gives the batched evaluation the e
 genotypes → graph → element densities → linear FEM → objectives, descriptors, constraint.
 
 Constraint (feasible when <= 0): the volume fraction minus the limit for designs whose graph
-links all boundary-condition nodes and whose solve succeeded (``SolveStatus.OK``). A design
-whose graph does not link them (its load is carried by void material only) or whose solve
-failed or is inaccurate gets ``1 + max(excess, 0)``: infeasible, so constraint-domination ranks
-it below every sound design, its objective value is never trusted.
+links all boundary-condition nodes, whose densities are exact (no rasteriser overflow) and
+whose solve succeeded (``SolveStatus.OK``). A design whose graph does not link them (its load
+is carried by void material only), whose rasterisation left beams out (its densities, volume
+and objective are those of a different design) or whose solve failed or is inaccurate gets
+``1 + max(excess, 0)``: infeasible, so constraint-domination ranks it below every sound design,
+its objective value is never trusted.
 
 Lengths are in element units (the problems use unit square elements).
 """
@@ -150,7 +152,7 @@ class StructuralTask:
         linked = jax.vmap(lambda a: reachable(a, seed)[: self.space.n_fixed].all())(
             graphs.adjacency)
         excess = volume - self.problem.volfrac
-        sound = linked & (status == SolveStatus.OK)
+        sound = linked & (status == SolveStatus.OK) & (overflow == 0)
         constraint = jnp.where(sound, excess, 1.0 + jnp.maximum(excess, 0.0))
         return Evaluation(objectives, desc, constraint, status, overflow)
 
