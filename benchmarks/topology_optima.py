@@ -182,7 +182,7 @@ def main(argv=None):
             polish = (args.polish_steps, args.polish_top, args.polish_rounds)
             gens = args.generations - -(-int(np.prod(polish)) // args.pop)
             if gens < 1:
-                parser.error("--polish-steps x --polish-top exceeds the run's FEM solves")
+                parser.error("the polish (steps x top x rounds) exceeds the run's FEM solves")
             variants.append(("polish", 0, gens, polish))
         res = None
         for label, steps, gens, polish in variants:

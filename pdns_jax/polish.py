@@ -3,16 +3,19 @@
 PDNS finds a design's topology (which nodes exist, which beams the edge rule draws between
 them); the polish then tunes its geometry, like a geometry-projection method: Adam descends the
 task's objective in the positions and thickness weights of the free alive nodes (the
-rasterisation and the linear FEM are differentiable), and after every step the thickness
-weights are scaled by one common factor, found by bisection, so that the volume fraction stays
-at or below the limit. The loss is the objective itself, with no penalty weight to tune, and
-every iterate is a design of the same genotype space, decoded by the same edge rule. The
-topology is kept: a node whose move would switch one of its beams on or off (its distance to a
-neighbour crossing the edge rule's threshold) stays where it was for that step, so the
-objective is smooth along the path (evolved designs sit close to such thresholds; letting
-them switch made the compliance jump a hundredfold on the first step). The best sound iterate
-(feasible as the task's constraint says) is returned,
-never one worse than the input. Each step costs one FEM solve and its adjoint per design.
+rasterisation and the linear FEM are differentiable), with the gradient projected onto the
+volume constraint's tangent, and after every step the thickness weights are scaled by one
+common factor, found by bisection, so that the volume fraction stays within the limit (at it,
+for compliance problems). The loss is the objective itself, with no penalty weight to tune,
+and every iterate is a design of the same genotype space, decoded by the same edge rule.
+
+The beams are kept within a round: a node whose move would switch one of its beams on or off
+(its distance to a neighbour crossing the edge rule's threshold) stays where it was for that
+step, so the objective is smooth along the path (evolved designs sit close to such
+thresholds; letting them switch made the compliance jump a hundredfold on the first step).
+Between rounds, nodes thinned to (nearly) nothing are removed with their beams. The best sound
+iterate (feasible as the task's constraint says) is returned, never one worse than the input.
+Each step costs one FEM solve and its adjoint per design.
 
 Unlike :mod:`pdns_jax.refine` (a few steps on every offspring, inside the search), the polish
 runs many steps on a few finished designs.
