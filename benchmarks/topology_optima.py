@@ -192,7 +192,7 @@ def main(argv=None):
                 res = simp(task.problem, n_iter=args.simp_iter)
             ratio = f_graph / res.objective
             mesh = task.problem.mesh
-            solves = args.pop * (1 + gens * (1 + steps)) + int(np.prod(polish)) * bool(polish[0])
+            solves = args.pop * (1 + gens * (1 + steps)) + int(np.prod(polish))
             p_simp, p_graph, v_simp, v_graph = parts(task, nodes, alive, res.rho, args.refine)
             print(f"{name:>9} {f'{mesh.nelx}x{mesh.nely}':>6} {task.problem.volfrac:4.2f} "
                   f"{label:>9} {solves:10d} {res.objective:11.5g} {f_graph:11.5g} {ratio:6.3f} "

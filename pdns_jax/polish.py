@@ -29,25 +29,20 @@ import numpy as np
 import optax
 
 from fem_jax import linear
-from fem_jax.solvers import SolveStatus
-from pdns_jax.graph import adjacency, decode_graph, reachable
+from pdns_jax.graph import adjacency, decode_graph
 from pdns_jax.phenotype import rasterise
 
 __all__ = ["polisher"]
 
 
 def _measures(task, nodes, alive):
-    """``(objective, sound)`` of one design; ``sound``: feasible, as the task's constraint
-    says (boundary nodes linked, exact densities, solve ``OK``, volume within the limit)."""
-    problem, space = task.problem, task.space
-    graph = decode_graph(nodes, alive, space)
+    """``(objective, sound)`` of one design; ``sound``: feasible by the task's own constraint
+    (:meth:`~pdns_jax.tasks.structural.StructuralTask.constraint`)."""
+    graph = decode_graph(nodes, alive, task.space)
     rho, overflow = rasterise(graph, task.rasteriser)
-    value, status, _ = linear.evaluate(problem, rho)
-    seed = jnp.arange(space.n_max) == 0
-    linked = reachable(graph.adjacency, seed)[: space.n_fixed].all()
-    sound = (linked & (status == SolveStatus.OK) & (overflow == 0)
-             & (linear.volume_fraction(problem, rho) <= problem.volfrac))
-    return value, sound
+    value, status, _ = linear.evaluate(task.problem, rho)
+    volume = linear.volume_fraction(task.problem, rho)
+    return value, task.constraint(graph.adjacency, volume, status, overflow) <= 0
 
 
 def polisher(task, steps: int, learning_rate: float = 0.01, bisections: int = 20,
@@ -88,8 +83,7 @@ def polisher(task, steps: int, learning_rate: float = 0.01, bisections: int = 20
     top = 8.0 if problem.kind == "compliance" else 1.0
 
     def volume(nodes, alive):
-        graph = decode_graph(nodes, alive, space)
-        return linear.volume_fraction(problem, rasterise(graph, task.rasteriser)[0])
+        return linear.volume_fraction(problem, task.design(nodes, alive)[1])
 
     def project(nodes, alive):
         movable = alive & free

@@ -148,13 +148,18 @@ class StructuralTask:
         objectives = jnp.stack([value, volume], 1) if self.volume_objective else value[:, None]
         desc = jax.vmap(lambda n, g, r: descriptor(DescriptorInput(n, g, r), self.features))(
             population.nodes, graphs, rho)
+        constraint = jax.vmap(self.constraint)(graphs.adjacency, volume, status, overflow)
+        return Evaluation(objectives, desc, constraint, status, overflow)
+
+    def constraint(self, adjacency, volume, status, overflow):
+        """Constraint value of one design (module docstring; feasible when <= 0) from its
+        graph's adjacency ``[n_max, n_max]``, volume fraction, solve status and rasteriser
+        overflow (scalars)."""
         seed = jnp.arange(self.space.n_max) == 0
-        linked = jax.vmap(lambda a: reachable(a, seed)[: self.space.n_fixed].all())(
-            graphs.adjacency)
+        linked = reachable(adjacency, seed)[: self.space.n_fixed].all()
         excess = volume - self.problem.volfrac
         sound = linked & (status == SolveStatus.OK) & (overflow == 0)
-        constraint = jnp.where(sound, excess, 1.0 + jnp.maximum(excess, 0.0))
-        return Evaluation(objectives, desc, constraint, status, overflow)
+        return jnp.where(sound, excess, 1.0 + jnp.maximum(excess, 0.0))
 
 
 def make_structural_task(config) -> StructuralTask:
