@@ -40,6 +40,9 @@ class TaskConfig:
     nely: int = _field(20, lo=2, doc="elements along y (grasp: over the domain height)")
     volfrac: float = _field(0.3, lo=0.0, hi=1.0, lo_open=True, doc="volume-fraction limit")
     volume_objective: bool = _field(False, doc="add the volume fraction as a second objective")
+    cover_penal: float = _field(3.0, lo=1.0, hi=5.0,
+                                doc="structural tasks: stiffness exponent p of a graph design's "
+                                    "partly covered elements (E = E_min + cover^p (E0 - E_min))")
 
 
 @dataclasses.dataclass
@@ -301,6 +304,10 @@ def _check_cross(config: Config) -> None:
             raise ConfigError("algorithm.gradient_steps: gradient-assisted variation is only "
                               "available for the structural tasks, got "
                               f"{a.gradient_steps} with task.name = 'grasp'")
+        if config.task.cover_penal != TaskConfig.cover_penal:
+            raise ConfigError("task.cover_penal: applies to the structural tasks only (the grasp "
+                              "task's material model is in [grasp]), got "
+                              f"{config.task.cover_penal} with task.name = 'grasp'")
     if config.descriptor.features:
         from pdns_jax.descriptors import REGISTRY
 

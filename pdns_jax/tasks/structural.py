@@ -170,7 +170,8 @@ def make_structural_task(config) -> StructuralTask:
     if t.name not in _FACTORIES:
         raise ConfigError(f"task.name: unknown task {t.name!r} (known: {list(_FACTORIES)})")
     try:
-        problem = _FACTORIES[t.name](t.nelx, t.nely, volfrac=t.volfrac)
+        problem = _FACTORIES[t.name](t.nelx, t.nely, volfrac=t.volfrac,
+                                     material=problems.Material(penal=t.cover_penal))
     except ValueError as err:
         raise ConfigError(f"task: {err}") from None
     mesh = problem.mesh
