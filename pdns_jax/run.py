@@ -103,6 +103,19 @@ def initial_state(config, task, engine, evaluate, *, shape_only: bool = False) -
     return init(pop, evaluate(pop))
 
 
+def tell_fn(engine: PDNS):
+    """Jitted ``(state, population, evaluation) -> state``: the evaluated designs join the
+    competition as offspring (survivors and they, truncated to the population size); any
+    batch size, such as a few designs improved outside the search."""
+
+    @jax.jit
+    def tell(state: EngineState, population, ev) -> EngineState:
+        return engine.tell(state, _tracked(population, ev), ev.objectives, ev.descriptors,
+                           ev.constraints)
+
+    return tell
+
+
 def generation_fn(engine: PDNS, evaluate):
     """``state -> state``: one generation (the state's key drives all randomness): jitted
     selection and variation, the jitted evaluation, jitted competition and truncation."""
@@ -113,10 +126,7 @@ def generation_fn(engine: PDNS, evaluate):
         offspring = engine.ask(k_ask, state)
         return state._replace(key=jax.random.key_data(key)), offspring.population
 
-    @jax.jit
-    def tell(state: EngineState, population, ev) -> EngineState:
-        return engine.tell(state, _tracked(population, ev), ev.objectives, ev.descriptors,
-                           ev.constraints)
+    tell = tell_fn(engine)
 
     def generation(state: EngineState) -> EngineState:
         state, population = ask(state)

@@ -106,3 +106,31 @@ def test_polish_keeps_the_beams_between_surviving_nodes(task, polished):
 def test_polish_rejects_bad_settings(task, kwargs):
     with pytest.raises(ValueError):
         polisher(task, **kwargs)
+
+
+def test_polished_designs_rejoin_the_search_through_tell(task, polished):
+    """The memetic step of ``benchmarks/topology_optima.py``: designs polished outside the
+    search join an engine state as offspring (a batch of another size than the generation's)
+    and survive the truncation when better than every survivor; the state stays the engine's
+    (same shapes, evaluation count up by the batch)."""
+    from pdns_jax.genotype import Population
+    from pdns_jax.run import build_engine, evaluator, initial_state, tell_fn
+
+    config = load("configs/mbb.toml", ["task.nelx=30", "task.nely=10", "genotype.n_max=14",
+                                       "genotype.n_init=10", "task.volfrac=0.22",
+                                       "algorithm.pop_size=6", "algorithm.n_offspring=6"])
+    engine = build_engine(config, task)
+    state = initial_state(config, task, engine, evaluator(task))
+    pop, _, (nodes, alive, value, sound, _) = polished
+    best = int(np.argmin(np.where(sound, value, np.inf)))
+    assert value[best] < np.min(np.where(np.asarray(state.constraints) <= 0,
+                                         np.asarray(state.objectives[:, 0]), np.inf))
+    pick = [best, (best + 1) % len(value)]
+    offered = Population(jax.numpy.asarray(nodes[pick]), jax.numpy.asarray(alive[pick]))
+    after = tell_fn(engine)(state, offered, jax.jit(task.evaluate)(offered))
+    assert jax.tree_util.tree_structure(after) == jax.tree_util.tree_structure(state)
+    assert after.objectives.shape == state.objectives.shape
+    assert int(after.n_evals) == int(state.n_evals) + 2
+    kept = np.asarray(after.constraints) <= 0
+    np.testing.assert_allclose(np.min(np.asarray(after.objectives[kept, 0])), value[best],
+                               rtol=1e-9)
