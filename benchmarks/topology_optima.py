@@ -1,24 +1,31 @@
 """Graph optima against SIMP optima on the three linear structural benchmarks.
 
-For each problem: a single-objective PDNS run (volume fraction as constraint) on the graph
+For each problem: single-objective PDNS runs (volume fraction as constraint) on the graph
 design space, and the SIMP + OC optimum of the same mesh and volume fraction; both evaluated on
-the same linear FEM (``fem_jax.linear``, SIMP penalisation p = 3 on the element densities).
-Prints objective, ratio and wall times, and writes one figure per problem with the best graph
-design's outline drawn over the SIMP density field in grey. With ``--gradient-steps S > 0`` a
-second PDNS variant refines every offspring with ``S`` Adam steps (``pdns_jax.refine``) and
-gets ``generations / (1 + S)`` generations, so both variants use the same number of FEM solves
-(one per evaluation, one per gradient step). With ``--polish-steps S --polish-top K
---polish-rounds R`` a third variant polishes the ``K`` best distinct feasible designs of its
-run (``pdns_jax.polish``: ``R`` rounds of ``S`` projected Adam steps each, beams kept within a
-round, thinned nodes pruned between rounds) and keeps the best; its PDNS run is shortened by
-``ceil(K S R / pop)`` generations, the same budget again.
+the same linear FEM (``fem_jax.linear``): SIMP's densities penalised with p = 3, the graph
+design's partly covered elements with ``task.cover_penal``. ``--variants`` picks the runs, each
+making the FEM solves of a plain run of ``--generations`` (one per evaluation, one per gradient
+or polish step):
 
-The same two designs are then evaluated as the finished 0/1 parts they describe, on a mesh
+* ``plain``: PDNS alone.
+* ``gradient``: every offspring refined with ``--gradient-steps S`` Adam steps
+  (``pdns_jax.refine``), ``generations / (1 + S)`` generations.
+* ``polish``: PDNS, then the ``--polish-top K`` best distinct feasible designs polished
+  (``pdns_jax.polish``: ``--polish-rounds R`` rounds of ``--polish-steps S`` projected Adam
+  steps, beams kept within a round, thinned nodes pruned between rounds) and the best kept;
+  the run is ``ceil(K S R / pop)`` generations shorter.
+* ``memetic``: the same, and every ``--memetic-every`` generations the ``--memetic-top`` best
+  designs are polished for ``--memetic-steps`` steps and rejoin the search as offspring.
+* ``truss`` (MBB only, not a search): SIMP's layout drawn by hand as one graph design (chains
+  of nodes along its six members) and polished like the others; it tells what the
+  representation can express from what the search finds.
+
+The same designs are then evaluated as the finished 0/1 parts they describe, on a mesh
 ``--refine`` times finer (default 4) with the same linear FEM (``pdns_jax.parts``): the graph
 design from its exact geometry (elements more than half covered), the SIMP field interpolated
 and thresholded at its own volume fraction. "part ratio" is graph / SIMP there; it is the
 comparison ``docs/benchmarks_linear.md`` reports. ``topology_optima.png`` draws the three
-problems side by side.
+problems side by side (the memetic variant's designs, else the polish variant's).
 
     python benchmarks/topology_optima.py --generations 300 --pop 100 --out docs/img
 """
@@ -26,6 +33,7 @@ problems side by side.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import time
 from pathlib import Path
@@ -41,22 +49,44 @@ from fem_jax.linear import volume_fraction  # noqa: E402
 from fem_jax.problems import refine  # noqa: E402
 from fem_jax.topopt import simp  # noqa: E402
 from pdns_jax import config as config_lib  # noqa: E402
+from pdns_jax.genotype import Population  # noqa: E402
 from pdns_jax.geometry import topology  # noqa: E402
 from pdns_jax.graph import decode_graph  # noqa: E402
 from pdns_jax.parts import graph_part, part_objective, simp_part  # noqa: E402
 from pdns_jax.polish import polisher  # noqa: E402
-from pdns_jax.run import build_engine, evaluator, generation_fn, initial_state  # noqa: E402
+from pdns_jax.run import (  # noqa: E402
+    build_engine,
+    evaluator,
+    generation_fn,
+    initial_state,
+    tell_fn,
+)
 from pdns_jax.tasks import make_task  # noqa: E402
+from pdns_jax.tasks.grasp import chain_design  # noqa: E402
 
 ROOT = Path(__file__).parent.parent
 
 
+def _top_distinct(state, k):
+    """Indices of the ``k`` best distinct feasible designs of ``state`` (copies of one design
+    polish alike), best first."""
+    f = np.asarray(state.objectives[:, 0])
+    ok = np.asarray(state.constraints) <= 0
+    order = np.nonzero(ok)[0][np.argsort(f[ok], kind="stable")]
+    _, first = np.unique(f[order], return_index=True)
+    return order[np.sort(first)][:k]
+
+
 def graph_optimum(name, generations, pop, seed, gradient_steps=0, overrides=(),
-                  polish=(0, 0, 1)):
+                  polish=(0, 0, 1), memetic=(0, 0, 0), polish_penal=None):
     """Best feasible graph design of a PDNS run: (objective, nodes, alive, task, seconds);
     ``overrides``: more ``section.key=value`` settings of the problem's config; ``polish``:
     ``(steps, top, rounds)``, polish the ``top`` best distinct feasible designs and keep the
-    best."""
+    best; ``memetic``: ``(every, top, steps)``, after every ``every``-th generation but the
+    last, the ``top`` best distinct feasible designs are polished (one round of ``steps``) and
+    join the competition as offspring (``top * (steps + 1)`` FEM solves each time);
+    ``polish_penal``: the final polish (and the objective returned) under this stiffness
+    exponent of partial cover instead of the search's ``task.cover_penal``."""
     config = config_lib.load(ROOT / "configs" / f"{name}.toml", [
         f"algorithm.pop_size={pop}", f"algorithm.n_offspring={pop}", f"run.seed={seed}",
         f"budget.generations={generations}", f"algorithm.gradient_steps={gradient_steps}",
@@ -67,25 +97,78 @@ def graph_optimum(name, generations, pop, seed, gradient_steps=0, overrides=(),
     t0 = time.perf_counter()
     state = initial_state(config, task, engine, evaluate)
     step = generation_fn(engine, evaluate)
-    for _ in range(generations):
+    every, k_memetic, s_memetic = memetic
+    if every:
+        improve = jax.jit(polisher(task, s_memetic))
+        tell, evaluate_few = tell_fn(engine), jax.jit(task.evaluate)
+    for gen in range(1, generations + 1):
         state = step(state)
-    f = np.asarray(state.objectives[:, 0])
-    ok = np.asarray(state.constraints) <= 0
+        if every and gen % every == 0 and gen < generations:
+            pick = _top_distinct(state, k_memetic)
+            g = state.genotypes.population
+            nodes, alive, *_ = improve(g.nodes[pick], g.alive[pick])
+            polished = Population(nodes, alive)
+            state = tell(state, polished, evaluate_few(polished))
     seconds = time.perf_counter() - t0
-    if not ok.any():
+    top = _top_distinct(state, max(1, polish[1]))
+    if top.size == 0:
         return np.inf, None, None, task, seconds
     g = state.genotypes.population
-    order = np.nonzero(ok)[0][np.argsort(f[ok], kind="stable")]
-    _, first = np.unique(f[order], return_index=True)  # copies of one design polish alike
-    top = order[np.sort(first)][: max(1, polish[1])]
-    nodes, alive, f_top = np.asarray(g.nodes[top]), np.asarray(g.alive[top]), f[top]
+    f_top = np.asarray(state.objectives[top, 0])
+    nodes, alive = np.asarray(g.nodes[top]), np.asarray(g.alive[top])
     if polish[0]:
+        final = task if polish_penal is None else dataclasses.replace(
+            task, problem=with_penal(task.problem, polish_penal))
         nodes, alive, f_top, sound, _ = jax.tree_util.tree_map(np.asarray, jax.jit(
-            polisher(task, polish[0], rounds=polish[2]))(nodes, alive))
+            polisher(final, polish[0], rounds=polish[2]))(nodes, alive))
         f_top = np.where(sound, f_top, np.inf)
         seconds = time.perf_counter() - t0
     best = int(np.argmin(f_top))
     return f_top[best], nodes[best], alive[best], task, seconds
+
+
+def memetic_generations(generations, pop, polish, memetic):
+    """The most generations a memetic run may have within the FEM solves of a plain run of
+    ``generations``: ``pop (1 + g) + floor((g - 1) / every) top (steps + 1) + polish``."""
+    every, top, steps = memetic
+    budget = pop * (1 + generations) - int(np.prod(polish))
+    g = generations
+    while g > 0 and pop * (1 + g) + (g - 1) // every * top * (steps + 1) > budget:
+        g -= 1
+    return g
+
+
+def with_penal(problem, penal):
+    """``problem`` with stiffness exponent ``penal`` (SIMP's is 3; the graph runs may use
+    another, ``task.cover_penal``)."""
+    return dataclasses.replace(problem, material=dataclasses.replace(problem.material,
+                                                                     penal=penal))
+
+
+# SIMP's MBB optimum (60x20, V* 0.3, read off its density field) as polylines in elements:
+# top chord, the diagonal from the load, the bottom chord to the symmetry line, the rising
+# diagonal, the diagonal to the roller and the bottom chord to it.
+TRUSS_MEMBERS = (((0, 20), (2.5, 19.5), (43, 19)), ((0, 20), (2, 18), (21, 2)),
+                 ((21, 2), (0.5, 2)), ((21, 2), (42, 18.5)), ((43, 19), (58.5, 1.5)),
+                 ((21, 2), (58.5, 1.5)))
+
+
+def truss_optimum(overrides, polish, spacing=7.0, w_th=0.7):
+    """The MBB beam's SIMP layout drawn by hand as one graph design (chains of nodes about
+    ``spacing`` elements apart along ``TRUSS_MEMBERS``, scaled with the mesh), polished like the
+    search's designs: what the representation can express, apart from what the search finds.
+    Returns ``graph_optimum``'s tuple."""
+    task = make_task(config_lib.load(ROOT / "configs" / "mbb.toml", list(overrides)))
+    mesh = task.problem.mesh
+    sx, sy = mesh.width / 60.0, mesh.height / 20.0
+    members = [([(mesh.x0 + x * sx, mesh.y0 + y * sy) for x, y in m], w_th)
+               for m in TRUSS_MEMBERS]
+    design = chain_design(task.space, members, spacing * sx)
+    t0 = time.perf_counter()
+    nodes, alive, f, sound, _ = jax.tree_util.tree_map(np.asarray, jax.jit(
+        polisher(task, polish[0], rounds=polish[2]))(design.nodes, design.alive))
+    f = float(f[0]) if sound[0] else np.inf
+    return f, nodes[0], alive[0], task, time.perf_counter() - t0
 
 
 def figure(task, nodes, alive, simp_rho, title, path):
@@ -149,16 +232,27 @@ def main(argv=None):
     parser.add_argument("--pop", type=int, default=100)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--simp-iter", type=int, default=200)
-    parser.add_argument("--gradient-steps", type=int, default=0,
-                        help="also run gradient-assisted PDNS with this many Adam steps")
+    parser.add_argument("--gradient-steps", type=int, default=5,
+                        help="gradient variant: Adam steps on every offspring")
     parser.add_argument("--polish-steps", type=int, default=125,
-                        help="also run PDNS + polish, this many steps per round (0: off)")
+                        help="polish, memetic and truss variants: steps per final polish round")
     parser.add_argument("--polish-top", type=int, default=16,
                         help="designs polished at the end of the polish variant's run")
     parser.add_argument("--polish-rounds", type=int, default=2,
                         help="polish rounds, thinned nodes pruned between them")
-    parser.add_argument("--skip-plain", action="store_true",
-                        help="run only the gradient and polish variants")
+    parser.add_argument("--polish-penal", type=float, default=None,
+                        help="final polish under this task.cover_penal (default: the run's)")
+    parser.add_argument("--memetic-every", type=int, default=40,
+                        help="memetic variant: every this many generations the best designs "
+                             "are polished and rejoin the search")
+    parser.add_argument("--memetic-top", type=int, default=8,
+                        help="designs polished at each memetic step")
+    parser.add_argument("--memetic-steps", type=int, default=60,
+                        help="polish steps of each memetic step (one round)")
+    parser.add_argument("--variants", nargs="+", default=["plain", "polish", "truss"],
+                        choices=["plain", "gradient", "polish", "memetic", "truss"],
+                        help="what to run (truss: MBB only, SIMP's layout drawn by hand as a "
+                             "graph design and polished)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="a config override for the graph runs, e.g. genotype.th_max=6")
     parser.add_argument("--refine", type=int, default=4,
@@ -173,36 +267,52 @@ def main(argv=None):
           f"{'SIMP':>11} {'graph':>11} {'ratio':>6} {'SIMP s':>7} {'graph s':>8} | parts x"
           f"{args.refine}: {'SIMP':>11} {'graph':>11} {'ratio':>6} {'vol S':>5} {'vol G':>5}")
     rows = []
+    panel = next((v for v in ("memetic", "polish", "plain") if v in args.variants), None)
     for name in args.problems:
-        variants = [] if args.skip_plain else [("plain", 0, args.generations, (0, 0, 1))]
-        if args.gradient_steps:
+        none, polish = (0, 0, 0), (args.polish_steps, args.polish_top, args.polish_rounds)
+        variants = []
+        if "plain" in args.variants:
+            variants.append(("plain", 0, args.generations, (0, 0, 1), none))
+        if "gradient" in args.variants:
             s = args.gradient_steps
-            variants.append((f"grad x{s}", s, max(1, args.generations // (1 + s)), (0, 0, 1)))
-        if args.polish_steps:
-            polish = (args.polish_steps, args.polish_top, args.polish_rounds)
-            gens = args.generations - -(-int(np.prod(polish)) // args.pop)
-            if gens < 1:
-                parser.error("the polish (steps x top x rounds) exceeds the run's FEM solves")
-            variants.append(("polish", 0, gens, polish))
+            variants.append((f"grad x{s}", s, max(1, args.generations // (1 + s)), (0, 0, 1),
+                             none))
+        if "polish" in args.variants:
+            variants.append(("polish", 0, args.generations - -(-int(np.prod(polish)) // args.pop),
+                             polish, none))
+        if "memetic" in args.variants:
+            memetic = (args.memetic_every, args.memetic_top, args.memetic_steps)
+            variants.append(("memetic", 0, memetic_generations(args.generations, args.pop,
+                                                               polish, memetic), polish, memetic))
+        if "truss" in args.variants and name == "mbb":
+            variants.append(("truss", 0, 0, (args.polish_steps, 1, args.polish_rounds), none))
+        if any(gens < 1 for label, _, gens, _, _ in variants if label != "truss"):
+            parser.error("the polish or memetic steps exceed the run's FEM solves")
         res = None
-        for label, steps, gens, polish in variants:
-            f_graph, nodes, alive, task, t_graph = graph_optimum(name, gens, args.pop, args.seed,
-                                                                steps, args.set, polish)
+        for label, steps, gens, polish, memetic in variants:
+            if label == "truss":
+                f_graph, nodes, alive, task, t_graph = truss_optimum(args.set, polish)
+            else:
+                f_graph, nodes, alive, task, t_graph = graph_optimum(
+                    name, gens, args.pop, args.seed, steps, args.set, polish, memetic,
+                    args.polish_penal)
             if res is None:
-                res = simp(task.problem, n_iter=args.simp_iter)
+                res = simp(with_penal(task.problem, 3.0), n_iter=args.simp_iter)
             ratio = f_graph / res.objective
             mesh = task.problem.mesh
-            solves = args.pop * (1 + gens * (1 + steps)) + int(np.prod(polish))
+            solves = (args.pop * (1 + gens * (1 + steps)) if gens else 0) + int(np.prod(polish))
+            if memetic[0]:
+                solves += (gens - 1) // memetic[0] * memetic[1] * (memetic[2] + 1)
             p_simp, p_graph, v_simp, v_graph = parts(task, nodes, alive, res.rho, args.refine)
             print(f"{name:>9} {f'{mesh.nelx}x{mesh.nely}':>6} {task.problem.volfrac:4.2f} "
                   f"{label:>9} {solves:10d} {res.objective:11.5g} {f_graph:11.5g} {ratio:6.3f} "
                   f"{res.seconds:7.1f} {t_graph:8.1f} | {'':>9}{p_simp:11.5g} {p_graph:11.5g} "
                   f"{p_graph / p_simp:6.3f} {v_simp:5.3f} {v_graph:5.3f}", flush=True)
-            suffix = {"plain": "", "polish": "_polish"}.get(label, "_gradient")
+            suffix = "" if label == "plain" else "_gradient" if steps else f"_{label}"
             title = (f"{name} ({label}): graph / SIMP {ratio:.2f}, as parts "
                      f"{p_graph / p_simp:.2f}")
             figure(task, nodes, alive, res.rho, title, out / f"topology_{name}{suffix}.png")
-            if label == ("polish" if args.polish_steps else "plain"):
+            if label == panel:
                 rows.append((task, nodes, alive, res.rho, title))
     if rows:
         panels(rows, out / "topology_optima.png")
