@@ -105,6 +105,8 @@ def graph_optimum(name, generations, pop, seed, gradient_steps=0, overrides=(),
         state = step(state)
         if every and gen % every == 0 and gen < generations:
             pick = _top_distinct(state, k_memetic)
+            if pick.size == 0:
+                continue
             g = state.genotypes.population
             nodes, alive, *_ = improve(g.nodes[pick], g.alive[pick])
             polished = Population(nodes, alive)
@@ -241,7 +243,8 @@ def main(argv=None):
     parser.add_argument("--polish-rounds", type=int, default=2,
                         help="polish rounds, thinned nodes pruned between them")
     parser.add_argument("--polish-penal", type=float, default=None,
-                        help="final polish under this task.cover_penal (default: the run's)")
+                        help="polish and memetic variants: final polish under this "
+                             "task.cover_penal (default: the run's)")
     parser.add_argument("--memetic-every", type=int, default=40,
                         help="memetic variant: every this many generations the best designs "
                              "are polished and rejoin the search")

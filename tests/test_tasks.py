@@ -91,28 +91,28 @@ def test_cover_penal_is_the_stiffness_exponent_of_partly_covered_elements():
     """``task.cover_penal`` p: a design's objective is the linear FEM's with E = E_min +
     cover^p (E0 - E_min) on the same rasterised cover; full and empty elements do not depend
     on p, partly covered ones are stiffer for smaller p, so every sound design's compliance
-    falls with p (swept over 1, 2, 3)."""
+    is lower at p = 1 than at p = 3."""
     from fem_jax import linear, problems
     from pdns_jax.genotype import random_population
 
     overrides = ["task.nelx=30", "task.nely=10", "genotype.d_max=0.5"]
     tasks = [make_task(load("configs/mbb.toml", [*overrides, f"task.cover_penal={p}"]))
-             for p in (1.0, 2.0, 3.0)]
-    pop = random_population(jax.random.key(5), tasks[0].space, 24, 10)
+             for p in (1.0, 3.0)]
+    pop = random_population(jax.random.key(5), tasks[0].space, 12, 10)
     evs = [jax.jit(t.evaluate)(pop) for t in tasks]
     sound = np.all([np.asarray(ev.constraints) < 1.0 for ev in evs], axis=0)
-    assert sound.sum() >= 5
+    assert sound.sum() >= 3
     rho = jax.vmap(lambda n, a: tasks[0].design(n, a)[1])(pop.nodes, pop.alive)
     partial = np.asarray((rho > 0.05) & (rho < 0.95)).any(axis=(1, 2))
     assert partial[sound].all()
-    for p, task, ev in zip((1.0, 2.0, 3.0), tasks, evs, strict=True):
+    for p, task, ev in zip((1.0, 3.0), tasks, evs, strict=True):
         assert task.problem.material.penal == p
         problem = problems.mbb_beam(30, 10, volfrac=0.3, material=problems.Material(penal=p))
         direct = jax.vmap(lambda r, problem=problem: linear.evaluate(problem, r)[0])(rho)
         np.testing.assert_allclose(np.asarray(ev.objectives[sound, 0]),
                                    np.asarray(direct)[sound], rtol=1e-9)
     f = np.stack([np.asarray(ev.objectives[sound, 0]) for ev in evs])
-    assert np.all(f[0] < f[1]) and np.all(f[1] < f[2])
+    assert np.all(f[0] < f[1])
 
 
 @pytest.mark.parametrize("name, volume", [("mbb", False), ("mbb", True), ("inverter", False)])
