@@ -252,7 +252,7 @@ def main(argv=None):
                         help="designs polished at each memetic step")
     parser.add_argument("--memetic-steps", type=int, default=60,
                         help="polish steps of each memetic step (one round)")
-    parser.add_argument("--variants", nargs="+", default=["plain", "polish", "truss"],
+    parser.add_argument("--variants", nargs="+", default=["plain", "polish", "memetic", "truss"],
                         choices=["plain", "gradient", "polish", "memetic", "truss"],
                         help="what to run (truss: MBB only, SIMP's layout drawn by hand as a "
                              "graph design and polished)")
