@@ -52,6 +52,7 @@ def test_there_is_a_config_per_task_and_grasp_run():
         ("[genotype]\nd_max = 1.5", "genotype.d_max: must be <= 1.0"),
         ("[genotype]\nd_max = 0", "genotype.d_max: must be > 0.0"),
         ("[task]\ncover_penal = 0.5", "task.cover_penal: must be >= 1.0"),
+        ("[task]\ncover_penal = 5.5", "task.cover_penal: must be <= 5.0"),
         ("[task]\nname = 'grasp'\ncover_penal = 1.0", "task.cover_penal: applies to the "
          "structural tasks only"),
         ("[run]\nprogress = 1", "run.progress: must be true or false"),
