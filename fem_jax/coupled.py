@@ -8,23 +8,33 @@ mapped structured mesh) share one displacement vector ``u = [u_body (n1), u_obje
 append their poses to ``u`` (:class:`WithPoses`): DOFs in no element, always held, coupled to
 the body by contact blocks.
 
-Linear solve (:func:`coupled_solve`): preconditioned conjugate gradients on the eliminated
-system, preconditioned by each body's own exact block-Cholesky factorisation (the element
-matrices of the body, contact diagonal blocks included). The preconditioned operator is the
-identity plus a term of the rank of the coupling, so CG converges in at most ``rank + 1``
-iterations, in practice far fewer; the solve is exact to ``rtol`` (1e-10 relative residual by
-default) or reports ``INACCURATE``.
+Linear solve (:func:`coupled_solve`), two methods:
+
+* ``"banded"`` (the CPU default): one direct solve of the whole coupled system on the host,
+  LAPACK's banded Cholesky of the free DOFs (:mod:`fem_jax.banded`), with the DOFs of both
+  bodies in one band ordering by their node positions (the object's nodes between the body's
+  columns), so the contact blocks stay inside the band;
+* ``"pcg"`` (accelerators): preconditioned conjugate gradients on the eliminated system,
+  preconditioned by each body's own exact block-Cholesky factorisation (the element matrices of
+  the body, contact diagonal blocks included). The preconditioned operator is the identity plus
+  a term of the rank of the coupling, so CG converges in at most ``rank + 1`` iterations, in
+  practice far fewer.
+
+Either is exact to ``rtol`` (the normwise backward error of the direct solve, the relative
+residual of PCG; 1e-10 by default) or reports ``INACCURATE``.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 from functools import cached_property
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from fem_jax.banded import BandLayout, band_layout, banded_solve
 from fem_jax.mesh import StructuredMesh
 from fem_jax.potential import CoupledHessian
 from fem_jax.solvers import SolveStatus, matvec, spd_apply, spd_factor
@@ -34,10 +44,15 @@ __all__ = ["TwoBodySystem", "WithPoses", "OnBody", "coupled_solve"]
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class TwoBodySystem:
-    """DOF and element layout of two bodies (static). Stands in for the mesh in Newton."""
+    """DOF and element layout of two bodies (static). Stands in for the mesh in Newton.
+
+    ``other_coords``: ``[other.n_nodes, 2]`` positions of the other body's nodes (mm) when its
+    mesh is mapped (default ``other.coords``); they place its DOFs in the band ordering.
+    """
 
     body: StructuredMesh
     other: StructuredMesh
+    other_coords: np.ndarray | None = None
 
     @property
     def n_dofs(self) -> int:
@@ -141,6 +156,24 @@ def _n_poses(system):
     return system.n_poses if isinstance(system, WithPoses) else 0
 
 
+def _node_coords(system):
+    """Positions (mm) of every body's nodes, in DOF-block order."""
+    if isinstance(system, WithPoses):
+        return _node_coords(system.inner)
+    if isinstance(system, TwoBodySystem):
+        other = system.other.coords if system.other_coords is None else system.other_coords
+        return np.concatenate([system.body.coords, np.asarray(other, np.float64)])
+    return np.asarray(system.coords, np.float64)
+
+
+@functools.lru_cache(maxsize=32)
+def system_band_layout(system) -> BandLayout:
+    """Band layout of all DOFs of ``system`` by node position (poses last: always held)."""
+    xy = np.repeat(_node_coords(system), 2, axis=0)
+    poses = np.broadcast_to(xy.max(axis=0) + 1.0, (_n_poses(system), 2))
+    return band_layout(np.asarray(system.element_dofs), np.concatenate([xy, poses]))
+
+
 def _coupled_matvec(system, hess: CoupledHessian, springs, x):
     el = hess.elements + hess.contact
     y = jnp.concatenate([matvec(m, el[e0: e0 + m.n_elements], x[d0: d0 + m.n_dofs])
@@ -152,19 +185,29 @@ def _coupled_matvec(system, hess: CoupledHessian, springs, x):
 
 
 def coupled_solve(system, hess: CoupledHessian, fixed, rhs, spring_diag, *,
-                  rtol=1e-10, max_iters=400):
+                  rtol=1e-10, max_iters=400, method="auto"):
     """Solve ``K x = rhs`` on free DOFs, ``x = rhs`` on ``fixed`` (the contract of
-    :func:`fem_jax.solvers.solve_spd`) for a :class:`CoupledHessian` by PCG, preconditioned by
-    each body's block Cholesky (``system``: a :class:`TwoBodySystem`, or one body's
-    :class:`~fem_jax.mesh.StructuredMesh` when only its own elements are coupled, either
-    possibly inside :class:`WithPoses`, whose pose DOFs must be ``fixed``).
+    :func:`fem_jax.solvers.solve_spd`) for a :class:`CoupledHessian` (``system``: a
+    :class:`TwoBodySystem`, or one body's :class:`~fem_jax.mesh.StructuredMesh` when only its
+    own elements are coupled, either possibly inside :class:`WithPoses`, whose pose DOFs must be
+    ``fixed``).
 
-    Returns ``(x, status)``: ``NOT_POSITIVE_DEFINITE`` if a body's factorisation fails or CG
-    meets a non-positive curvature, ``INACCURATE`` if the relative residual is above ``rtol``
-    after ``max_iters`` iterations.
+    ``method``: ``"banded"`` (direct, on the host), ``"pcg"`` (PCG preconditioned by each
+    body's block Cholesky), ``"auto"`` (banded on the CPU backend, else pcg).
+
+    Returns ``(x, status)``: ``NOT_POSITIVE_DEFINITE`` if a factorisation fails or CG meets a
+    non-positive curvature; ``INACCURATE`` if the backward error (banded) or the relative
+    residual after ``max_iters`` iterations (pcg) is above ``rtol``.
     """
+    if method not in ("auto", "banded", "pcg"):
+        raise ValueError(f"coupled_solve: method must be 'auto', 'banded' or 'pcg', got "
+                         f"{method!r}")
+    if method == "auto":
+        method = "banded" if jax.default_backend() == "cpu" else "pcg"
     free = 1.0 - fixed.astype(rhs.dtype)
     el = hess.elements + hess.contact
+    if method == "banded":
+        return _banded_coupled(system, hess, el, free, rhs, spring_diag, rtol)
     blocks = _blocks(system)
     factors = [spd_factor(m, el[e0: e0 + m.n_elements], free[d0: d0 + m.n_dofs],
                           spring_diag[d0: d0 + m.n_dofs]) for m, d0, e0 in blocks]
@@ -206,5 +249,26 @@ def coupled_solve(system, hess: CoupledHessian, fixed, rhs, spring_diag, *,
     ok = ok & jnp.all(jnp.isfinite(x))
     accurate = jnp.linalg.norm(r) <= rtol * bnorm
     status = jnp.where(ok, jnp.where(accurate, SolveStatus.OK, SolveStatus.INACCURATE),
+                       SolveStatus.NOT_POSITIVE_DEFINITE).astype(jnp.int32)
+    return jnp.where(ok, x, 0.0), status
+
+
+def _banded_coupled(system, hess, el, free, rhs, springs, rtol):
+    """Direct solve of the coupled system by :func:`fem_jax.banded.banded_solve`."""
+    fixed_f = 1.0 - free
+    b = free * (rhs - _coupled_matvec(system, hess, springs, fixed_f * rhs)) + fixed_f * rhs
+    x, ok = banded_solve(system_band_layout(system), el, free, springs, b, pairs=hess.pairs,
+                         pair_dofs=hess.pair_dofs)
+    ok = ok & jnp.all(jnp.isfinite(x))
+
+    def op(h, s, v):
+        return free * _coupled_matvec(system, h, s, free * v) + fixed_f * v
+
+    res = jnp.linalg.norm(b - op(hess, springs, x))
+    absolute = hess._replace(elements=jnp.abs(el), contact=jnp.zeros_like(el),
+                             pairs=jnp.abs(hess.pairs))
+    scale = jnp.linalg.norm(op(absolute, jnp.abs(springs), jnp.abs(x))) + jnp.linalg.norm(b)
+    backward = res / jnp.maximum(scale, jnp.finfo(x.dtype).tiny)
+    status = jnp.where(ok, jnp.where(backward <= rtol, SolveStatus.OK, SolveStatus.INACCURATE),
                        SolveStatus.NOT_POSITIVE_DEFINITE).astype(jnp.int32)
     return jnp.where(ok, x, 0.0), status

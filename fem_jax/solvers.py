@@ -52,10 +52,11 @@ import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 import numpy as np
 
+from fem_jax.banded import BandLayout, band_layout, banded_solve
 from fem_jax.mesh import StructuredMesh
 
 __all__ = ["SolveStatus", "solve_spd", "backward_error", "matvec", "block_layout", "SpdFactors",
-           "spd_factor", "spd_apply"]
+           "spd_factor", "spd_apply", "mesh_band_layout"]
 
 
 class SolveStatus(enum.IntEnum):
@@ -215,6 +216,7 @@ def solve_spd(
     refine: int = 1,
     rtol: float = 1e-10,
     pivot_tol: float = 1e-14,
+    method: str = "auto",
 ):
     """Solve ``K u = rhs`` on the free DOFs with ``u = rhs`` on ``fixed_dofs`` (see module doc).
 
@@ -229,6 +231,10 @@ def solve_spd(
         step gains nothing (``benchmarks/solver_accuracy.py``).
       rtol: normwise backward error above which ``status = INACCURATE``.
       pivot_tol: a pivot below ``pivot_tol`` times its diagonal entry means not positive definite.
+      method: ``"banded"``: LAPACK's banded Cholesky of the free DOFs on the host
+        (:mod:`fem_jax.banded`); ``"block"``: the pure-JAX block Cholesky of every DOF (the
+        accelerator path); ``"auto"`` (default): banded when JAX's default backend is the
+        CPU, block otherwise.
 
     Returns:
       ``(u, status)``: float64 ``[n_dofs]`` (finite), int32 scalar :class:`SolveStatus`.
@@ -244,9 +250,25 @@ def solve_spd(
     springs = jnp.zeros(mesh.n_dofs, dtype) if spring_diag is None else jnp.asarray(spring_diag)
     free = 1.0 - fixed_dofs.astype(dtype)
     return _solve(
-        mesh, int(refine), float(rtol), float(pivot_tol),
+        mesh, int(refine), float(rtol), float(pivot_tol), _method(method),
         element_matrices.astype(dtype), free, rhs.astype(dtype), springs.astype(dtype),
     )
+
+
+def _method(method: str) -> str:
+    if method not in ("auto", "banded", "block"):
+        raise ValueError(f"solve_spd: method must be 'auto', 'banded' or 'block', got "
+                         f"{method!r}")
+    if method == "auto":
+        return "banded" if jax.default_backend() == "cpu" else "block"
+    return method
+
+
+@functools.lru_cache(maxsize=32)
+def mesh_band_layout(mesh: StructuredMesh) -> BandLayout:
+    """The :class:`~fem_jax.banded.BandLayout` of ``mesh`` (node columns along its longer
+    side, as the block layout's strips; cached)."""
+    return band_layout(mesh.element_dofs, np.repeat(mesh.coords, 2, axis=0))
 
 
 def _apply(mesh, ke, springs, free, x):
@@ -317,13 +339,19 @@ def backward_error(mesh: StructuredMesh, element_matrices, fixed_dofs, rhs, u,
     return _backward_error(mesh, ke, springs, free, b, jnp.asarray(u, ke.dtype))
 
 
-def _forward(mesh, refine, rtol, pivot_tol, ke, free, rhs, springs):
-    layout = block_layout(mesh)
-    perm = jnp.asarray(layout.perm)
-    d, b = _assemble_blocks(layout, ke, springs[perm], free[perm])
-    linvs, ws, ok = _factor(d, b, pivot_tol)
+def _forward(mesh, refine, rtol, pivot_tol, method, ke, free, rhs, springs):
     bvec = _eliminated_rhs(mesh, ke, springs, free, rhs)
-    u = _refined_solve(mesh, layout, linvs, ws, refine, ke, springs, free, bvec)
+    if method == "banded":
+        u, ok = banded_solve(mesh_band_layout(mesh), ke, free, springs, bvec, refine=refine,
+                             pivot_tol=pivot_tol)
+        factors = ()
+    else:
+        layout = block_layout(mesh)
+        perm = jnp.asarray(layout.perm)
+        d, b = _assemble_blocks(layout, ke, springs[perm], free[perm])
+        linvs, ws, ok = _factor(d, b, pivot_tol)
+        u = _refined_solve(mesh, layout, linvs, ws, refine, ke, springs, free, bvec)
+        factors = (linvs, ws)
     ok = ok & jnp.all(jnp.isfinite(u))
     backward = _backward_error(mesh, ke, springs, free, bvec, u)
     status = jnp.where(
@@ -332,23 +360,28 @@ def _forward(mesh, refine, rtol, pivot_tol, ke, free, rhs, springs):
         SolveStatus.NOT_POSITIVE_DEFINITE,
     ).astype(jnp.int32)
     u = jnp.where(ok, u, 0.0)
-    return (u, status), (linvs, ws)
+    return (u, status), factors
 
 
-@functools.partial(jax.custom_vjp, nondiff_argnums=(0, 1, 2, 3))
-def _solve(mesh, refine, rtol, pivot_tol, ke, free, rhs, springs):
-    return _forward(mesh, refine, rtol, pivot_tol, ke, free, rhs, springs)[0]
+@functools.partial(jax.custom_vjp, nondiff_argnums=(0, 1, 2, 3, 4))
+def _solve(mesh, refine, rtol, pivot_tol, method, ke, free, rhs, springs):
+    return _forward(mesh, refine, rtol, pivot_tol, method, ke, free, rhs, springs)[0]
 
 
-def _solve_fwd(mesh, refine, rtol, pivot_tol, ke, free, rhs, springs):
-    (u, status), (linvs, ws) = _forward(mesh, refine, rtol, pivot_tol, ke, free, rhs, springs)
-    return (u, status), (ke, free, springs, u, status, linvs, ws)
+def _solve_fwd(mesh, refine, rtol, pivot_tol, method, ke, free, rhs, springs):
+    (u, status), factors = _forward(mesh, refine, rtol, pivot_tol, method, ke, free, rhs,
+                                    springs)
+    return (u, status), (ke, free, springs, u, status, factors)
 
 
-def _solve_bwd(mesh, refine, rtol, pivot_tol, saved, cotangents):
-    ke, free, springs, u, status, linvs, ws = saved
+def _solve_bwd(mesh, refine, rtol, pivot_tol, method, saved, cotangents):
+    ke, free, springs, u, status, factors = saved
     g = cotangents[0]
-    lam = _refined_solve(mesh, block_layout(mesh), linvs, ws, refine, ke, springs, free, g)
+    if method == "banded":  # A is symmetric: the adjoint solve is a second host solve
+        lam, _ = banded_solve(mesh_band_layout(mesh), ke, free, springs, free * g,
+                              refine=refine, pivot_tol=pivot_tol)
+    else:
+        lam = _refined_solve(mesh, block_layout(mesh), *factors, refine, ke, springs, free, g)
     lam = jnp.where(status == SolveStatus.NOT_POSITIVE_DEFINITE, 0.0, lam)
     lf = free * lam
     edofs = jnp.asarray(mesh.element_dofs)

@@ -1,4 +1,7 @@
-"""Tests of the exact block-tridiagonal Cholesky solver against scipy's sparse direct solver."""
+"""Tests of the exact solvers (block-tridiagonal Cholesky, LAPACK banded Cholesky of the free
+DOFs) against scipy's sparse direct solver."""
+
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -11,6 +14,12 @@ import fem_jax  # noqa: F401  (enables float64)
 from fem_jax.linear import q4_stiffness
 from fem_jax.mesh import StructuredMesh
 from fem_jax.solvers import SolveStatus, backward_error, block_layout, matvec, solve_spd
+
+
+@pytest.fixture(params=["block", "banded"])
+def solve(request):
+    """``solve_spd`` with each method."""
+    return functools.partial(solve_spd, method=request.param)
 
 
 def _assemble(mesh, ke, spring=None):
@@ -56,9 +65,9 @@ def _problem(nelx, nely, seed=0):
 
 
 @pytest.mark.parametrize("shape", [(7, 4), (3, 8), (5, 5)])
-def test_matches_scipy_spsolve(shape):
+def test_matches_scipy_spsolve(shape, solve):
     mesh, ke, fixed, rhs, spring = _problem(*shape)
-    u, status = jax.jit(lambda k, r, s: solve_spd(mesh, k, fixed, r, s))(ke, rhs, spring)
+    u, status = jax.jit(lambda k, r, s: solve(mesh, k, fixed, r, s))(ke, rhs, spring)
     ref = _reference(mesh, ke, fixed, rhs, spring)
     assert int(status) == SolveStatus.OK
     np.testing.assert_allclose(np.asarray(u), ref, rtol=1e-10, atol=1e-10 * np.abs(ref).max())
@@ -81,7 +90,7 @@ def test_matvec_matches_assembled_matrix():
 
 
 @pytest.mark.parametrize("shape", [(60, 20), (20, 40)])
-def test_void_heavy_design_at_contrast_1e9(shape):
+def test_void_heavy_design_at_contrast_1e9(shape, solve):
     """Bars of solid in a void background (70-80 % void, E_min = 1e-9): residual below 1e-8."""
     nelx, nely = shape
     mesh = StructuredMesh.unit_elements(nelx, nely)
@@ -94,7 +103,7 @@ def test_void_heavy_design_at_contrast_1e9(shape):
     fixed[mesh.dofs(mesh.edge_nodes("left"))] = True
     rhs = np.zeros(mesh.n_dofs)
     rhs[2 * mesh.node_id(nelx, nely // 2) + 1] = -1.0
-    u, status = jax.jit(lambda k: solve_spd(mesh, k, fixed, rhs))(ke)
+    u, status = jax.jit(lambda k: solve(mesh, k, fixed, rhs))(ke)
     assert int(status) == SolveStatus.OK
     k = _assemble(mesh, ke)
     free = ~fixed
@@ -105,7 +114,7 @@ def test_void_heavy_design_at_contrast_1e9(shape):
 
 
 @pytest.mark.parametrize("void", [0.0, 0.3, 0.5, 0.7, 0.9])
-def test_status_tells_good_solves_from_bad_ones(void):
+def test_status_tells_good_solves_from_bad_ones(void, solve):
     """Random pixel patterns up to 90 % void at contrast 1e-9 are ill-conditioned (relative
     residuals far above round-off, up to 1e-4) but solved backward-stably: backward error about
     1e-16 for our solve and for SuperLU's alike, status OK. An answer 1e-8 away from the
@@ -118,7 +127,7 @@ def test_status_tells_good_solves_from_bad_ones(void):
     fixed[mesh.dofs(mesh.edge_nodes("left"))] = True
     rhs = np.zeros(mesh.n_dofs)
     rhs[2 * mesh.node_id(30, 5) + 1] = -1.0
-    u, status = jax.jit(lambda k: solve_spd(mesh, k, fixed, rhs))(ke)
+    u, status = jax.jit(lambda k: solve(mesh, k, fixed, rhs))(ke)
     assert int(status) == SolveStatus.OK
     assert float(backward_error(mesh, ke, fixed, rhs, u)) < 1e-14
     k = _assemble(mesh, ke)
@@ -132,45 +141,45 @@ def test_status_tells_good_solves_from_bad_ones(void):
     wrong = np.asarray(u) * (1 + 1e-8 * np.random.default_rng(0).standard_normal(mesh.n_dofs))
     assert float(backward_error(mesh, ke, fixed, rhs, wrong)) > 1e-10
     # The status is that test: with a threshold below round-off every solve is INACCURATE.
-    _, strict = solve_spd(mesh, ke, fixed, rhs, rtol=1e-18)
+    _, strict = solve(mesh, ke, fixed, rhs, rtol=1e-18)
     assert int(strict) == SolveStatus.INACCURATE
 
 
-def test_floating_structure_returns_status_and_zero_gradient():
+def test_floating_structure_returns_status_and_zero_gradient(solve):
     mesh = StructuredMesh(4, 2)
     ke = jnp.broadcast_to(jnp.asarray(q4_stiffness(mesh.hx, mesh.hy, 0.3)), (8, 8, 8))
     fixed = np.zeros(mesh.n_dofs, bool)  # no supports: three rigid-body modes
     rhs = np.ones(mesh.n_dofs)
-    u, status = solve_spd(mesh, ke, fixed, rhs)
+    u, status = solve(mesh, ke, fixed, rhs)
     assert int(status) == SolveStatus.NOT_POSITIVE_DEFINITE
     np.testing.assert_array_equal(np.asarray(u), 0.0)
-    g = jax.grad(lambda k: jnp.sum(solve_spd(mesh, k, fixed, rhs)[0] ** 2))(ke)
+    g = jax.grad(lambda k: jnp.sum(solve(mesh, k, fixed, rhs)[0] ** 2))(ke)
     assert np.all(np.isfinite(np.asarray(g)))
     # A zero-stiffness (E_min = 0) element region that carries a load is singular as well.
     ke0 = ke.at[-1].set(0.0).at[-2].set(0.0)
     fixed[mesh.dofs(mesh.edge_nodes("left"))] = True
-    _, status = solve_spd(mesh, ke0, fixed, rhs)
+    _, status = solve(mesh, ke0, fixed, rhs)
     assert int(status) == SolveStatus.NOT_POSITIVE_DEFINITE
 
 
-def test_vmap_matches_single_solves():
+def test_vmap_matches_single_solves(solve):
     mesh, ke, fixed, rhs, spring = _problem(6, 3)
     scales = jnp.array([1.0, 2.0, 0.5])
     kes = scales[:, None, None, None] * ke
-    us, sts = jax.jit(jax.vmap(lambda k: solve_spd(mesh, k, fixed, rhs, spring)))(kes)
+    us, sts = jax.jit(jax.vmap(lambda k: solve(mesh, k, fixed, rhs, spring)))(kes)
     for i in range(3):
-        u, st = jax.jit(lambda k: solve_spd(mesh, k, fixed, rhs, spring))(kes[i])
+        u, st = jax.jit(lambda k: solve(mesh, k, fixed, rhs, spring))(kes[i])
         np.testing.assert_allclose(np.asarray(us[i]), np.asarray(u), rtol=1e-12, atol=1e-14)
         assert int(sts[i]) == int(st) == SolveStatus.OK
 
 
-def test_gradients_match_central_differences():
+def test_gradients_match_central_differences(solve):
     mesh, ke, fixed, rhs, spring = _problem(5, 3, seed=1)
     rng = np.random.default_rng(2)
     w = jnp.asarray(rng.standard_normal(mesh.n_dofs))
 
     def loss(scale, spr, r):
-        u, _ = solve_spd(mesh, scale[:, None, None] * ke, fixed, r, spr)
+        u, _ = solve(mesh, scale[:, None, None] * ke, fixed, r, spr)
         return jnp.dot(w, u) + jnp.sum(u**2)
 
     args = (jnp.ones(mesh.n_elements), jnp.asarray(spring), jnp.asarray(rhs))

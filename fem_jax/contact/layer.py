@@ -59,7 +59,7 @@ class ContactLayer:
             rigid = ContactTerm.create(mesh, model, material, coords)
             return cls(model, mesh, rigid, None, None, None, own)
         obj = model.soft
-        system = TwoBodySystem(mesh, obj.mesh)
+        system = TwoBodySystem(mesh, obj.mesh, obj.coords)
         rigid = ContactTerm.create(mesh, model, material, coords, system.n_elements)
         elastic = ElasticTerm.create(obj.mesh, obj.material, VoidModel(), obj.coords)
         soft = SoftContactTerm.create(mesh, obj, model, material, model.pair_capacity)
