@@ -50,7 +50,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from fem_jax.materials import Material, linear_energy_density, neo_hookean_energy_density
+from fem_jax.materials import (
+    Material,
+    linear_energy_density,
+    linear_tangent,
+    neo_hookean_energy_density,
+    neo_hookean_tangent_plane_strain,
+)
 from fem_jax.mesh import StructuredMesh
 
 __all__ = ["VoidModel", "ElasticTerm", "q4_geometry", "project_psd"]
@@ -164,6 +170,8 @@ class ElasticTerm:
       grads, weights: from :func:`q4_geometry` (use :meth:`create`).
       j_min_ratio: the step filter keeps ``J >= j_min_ratio * J_current`` at every Gauss point
         of every element whose finite-strain energy is evaluated.
+      k_lin: ``[n_el, 8, 8]`` each element's small-strain stiffness at unit stiffness scale
+        (N/mm; from :meth:`create`).
     """
 
     mesh: StructuredMesh
@@ -172,6 +180,7 @@ class ElasticTerm:
     grads: np.ndarray
     weights: np.ndarray
     j_min_ratio: float = 0.1
+    k_lin: np.ndarray | None = None  # set by create
 
     @classmethod
     def create(cls, mesh, material=None, void=None, coords=None, j_min_ratio: float = 0.1):
@@ -180,7 +189,10 @@ class ElasticTerm:
         material = Material() if material is None else material
         void = VoidModel() if void is None else void
         grads, weights = q4_geometry(mesh, coords, material.thickness)
-        return cls(mesh, material, void, grads, weights, j_min_ratio)
+        c_lin = linear_tangent(material.mu, material.lam, material.plane)
+        k_lin = np.einsum("eq,eqaj,ijkl,eqbl->eaibk", weights, grads, c_lin, grads)
+        return cls(mesh, material, void, grads, weights, j_min_ratio,
+                   k_lin.reshape(-1, 8, 8))
 
     @property
     def nonlinear(self) -> bool:
@@ -218,17 +230,43 @@ class ElasticTerm:
         """Elastic energy (N mm) of displacement ``u [n_dofs]`` (mm)."""
         return jnp.sum(self.element_energies(u, data))
 
+    def _correction(self, h, gamma):
+        """``W_NH(gamma h) - W_lin(gamma h)`` (MPa) at one Gauss point."""
+        m = self.material
+        gh = gamma * h
+        return (neo_hookean_energy_density(gh, m.mu, m.kappa, m.plane)
+                - linear_energy_density(gh, m.mu, m.lam, m.plane))
+
+    def _correction_tangent(self, h, gamma):
+        """``d^2 [W_NH(gamma h) - W_lin(gamma h)] / dh^2`` ``[n_el, 4, 2, 2, 2, 2]`` (MPa): in
+        closed form in plane strain, by autodiff in plane stress (condensed ``F33``)."""
+        m = self.material
+        if m.plane != "strain":
+            return jax.vmap(jax.vmap(jax.hessian(self._correction), (0, None)))(h, gamma)
+        g = gamma[:, None, None, None, None, None]
+        c_nh = neo_hookean_tangent_plane_strain(gamma[:, None, None, None] * h, m.mu, m.kappa)
+        c_lin = jnp.asarray(linear_tangent(m.mu, m.lam, m.plane), h.dtype)
+        return g * g * (c_nh - c_lin)
+
     def element_hessians(self, u, data):
         """Element Hessians ``[n_el, 8, 8]`` (N/mm) in the DOF order of ``mesh.element_dofs``.
 
-        Built from the material tangent ``d^2 W / dH^2`` at each Gauss point (autodiff) and the
-        shape-function gradients.
+        With ``W = W_lin(H) + [W_NH(gamma H) - W_lin(gamma H)]``: the linear part is the
+        element's constant matrix ``s_e k_lin_e`` (computed once, in :meth:`create`), the
+        bracket's tangent is zero on void elements (``gamma = 0``) and in closed form
+        elsewhere (:func:`~fem_jax.materials.neo_hookean_tangent_plane_strain`; autodiff in
+        plane stress), contracted with the shape-function gradients.
         """
+        rho = self._rho(data)
+        ke = (self.void.stiffness(rho).astype(u.dtype)[:, None, None]
+              * jnp.asarray(self.k_lin, u.dtype))
+        if not self.nonlinear:
+            return ke
         h, ws, gamma = self._gauss_state(u, data)
-        tangent = jax.vmap(jax.vmap(jax.hessian(self._density), (0, None)))(h, gamma)
+        tangent = self._correction_tangent(h, gamma)
         grads = jnp.asarray(self.grads, u.dtype)
-        ke = jnp.einsum("eq,eqaj,eqijkl,eqbl->eaibk", ws, grads, tangent, grads)
-        return ke.reshape(-1, 8, 8)
+        corr = jnp.einsum("eq,eqaj,eqijkl,eqbl->eaibk", ws, grads, tangent, grads)
+        return ke + corr.reshape(-1, 8, 8)
 
     def max_step(self, u, du, data):
         """Largest step ``alpha`` in (0, 1] along ``du`` keeping ``J >= j_min_ratio J(u)``.

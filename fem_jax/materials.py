@@ -27,8 +27,10 @@ import math
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
-__all__ = ["Material", "linear_energy_density", "neo_hookean_energy_density"]
+__all__ = ["Material", "linear_energy_density", "neo_hookean_energy_density",
+           "neo_hookean_tangent_plane_strain", "linear_tangent"]
 
 _MODELS = ("neo_hookean", "linear")
 _PLANES = ("strain", "stress")
@@ -95,6 +97,15 @@ def linear_energy_density(H, mu, lam, plane: str = "strain"):
     return mu * jnp.sum(eps * eps) + 0.5 * lam_eff * jnp.trace(eps) ** 2
 
 
+def linear_tangent(mu, lam, plane: str = "strain") -> np.ndarray:
+    """``d^2 W_lin / dH^2`` ``[2, 2, 2, 2]`` (MPa) of :func:`linear_energy_density`, a
+    constant: ``mu (d_ik d_jl + d_il d_jk) + lam_eff d_ij d_kl``."""
+    lam_eff = lam if plane == "strain" else 2.0 * lam * mu / (lam + 2.0 * mu)
+    d = np.eye(2)
+    return (mu * (np.einsum("ik,jl->ijkl", d, d) + np.einsum("il,jk->ijkl", d, d))
+            + lam_eff * np.einsum("ij,kl->ijkl", d, d))
+
+
 def _nh_3d(j2, i1_2d, f33, mu, kappa):
     """Neo-Hookean density with in-plane ``det F = j2``, ``tr(F^T F) = i1_2d`` and stretch f33."""
     j = j2 * f33
@@ -142,6 +153,41 @@ def _log_f33_jvp(primals, tangents):
     s = _log_f33(j2, i1, mu, kappa)
     _, w_sx = jax.jvp(lambda a, b: _dw_ds(s, a, b, mu, kappa), (j2, i1), (dj2, di1))
     return s, -w_sx / _d2w_ds2(s, j2, i1, mu, kappa)
+
+
+def neo_hookean_tangent_plane_strain(H, mu, kappa):
+    """``d^2 W / dH^2`` ``[..., 2, 2, 2, 2]`` (MPa) of the plane-strain Neo-Hookean density at
+    ``H [..., 2, 2]``, in closed form (equal to autodiff of :func:`neo_hookean_energy_density`,
+    a fifth of its cost); zero where ``det(I + H) <= 0``.
+
+    With ``W = A(J) + B(J) (I1 + 1)``, ``A = kappa/4 (J^2 - 1 - 2 ln J) - 3 mu / 2``,
+    ``B = mu/2 J^(-2/3)``, ``dJ/dF = cof F`` and ``d^2 J/dF00 dF11 = -d^2 J/dF01 dF10 = 1``::
+
+        d2W = (A'' + B'' (I1 + 1)) cof F (x) cof F + (A' + B' (I1 + 1)) d2J
+              + 2 B' (cof F (x) F + F (x) cof F) + 2 B I
+    """
+    F = jnp.eye(2, dtype=H.dtype) + H
+    j = F[..., 0, 0] * F[..., 1, 1] - F[..., 0, 1] * F[..., 1, 0]
+    ok = j > 0
+    j = jnp.where(ok, j, 1.0)
+    i1p = jnp.sum(F * F, axis=(-2, -1)) + 1.0
+    b = 0.5 * mu * j ** (-2.0 / 3.0)
+    b1 = (-2.0 / 3.0) * b / j
+    b2 = (-5.0 / 3.0) * b1 / j
+    a1 = 0.5 * kappa * (j - 1.0 / j)
+    a2 = 0.5 * kappa * (1.0 + 1.0 / (j * j))
+    cof = jnp.stack([jnp.stack([F[..., 1, 1], -F[..., 1, 0]], -1),
+                     jnp.stack([-F[..., 0, 1], F[..., 0, 0]], -1)], -2)
+    d2j = np.zeros((2, 2, 2, 2))
+    d2j[0, 0, 1, 1] = d2j[1, 1, 0, 0] = 1.0
+    d2j[0, 1, 1, 0] = d2j[1, 0, 0, 1] = -1.0
+    eye4 = np.einsum("ik,jl->ijkl", np.eye(2), np.eye(2))
+    ex = lambda x: x[..., None, None, None, None]  # noqa: E731
+    outer = lambda p, q: p[..., :, :, None, None] * q[..., None, None, :, :]  # noqa: E731
+    t = (ex(a2 + b2 * i1p) * outer(cof, cof) + ex(a1 + b1 * i1p) * jnp.asarray(d2j, H.dtype)
+         + ex(2.0 * b1) * (outer(cof, F) + outer(F, cof)) + ex(2.0 * b) * jnp.asarray(
+             eye4, H.dtype))
+    return jnp.where(ex(ok), t, 0.0)
 
 
 def neo_hookean_energy_density(H, mu, kappa, plane: str = "strain"):

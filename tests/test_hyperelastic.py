@@ -167,3 +167,38 @@ def test_project_psd_and_step_filter():
     np.testing.assert_allclose(alpha, 0.9 / 3.0, rtol=1e-12)
     assert np.isinf(float(term.energy(jnp.asarray(0.5 * du), data)))  # beyond: inverted
     assert float(term.max_step(jnp.zeros(mesh.n_dofs), jnp.asarray(-du), data)) == 1.0
+
+
+@pytest.mark.parametrize("scale", [1e-3, 0.1, 0.5, 1.0])
+def test_closed_form_tangent_matches_autodiff(scale):
+    """The plane-strain Neo-Hookean tangent in closed form equals autodiff's Hessian of the
+    energy density, from small strain to large (and inverted points, where both are 0)."""
+    from fem_jax.materials import neo_hookean_tangent_plane_strain
+
+    m = Material(E=1.5, nu=0.45)
+    h = jnp.asarray(scale * np.random.default_rng(7).standard_normal((200, 2, 2)))
+    ref = jax.vmap(jax.hessian(lambda x: neo_hookean_energy_density(x, m.mu, m.kappa)))(h)
+    new = neo_hookean_tangent_plane_strain(h, m.mu, m.kappa)
+    inverted = np.linalg.det(np.eye(2) + np.asarray(h)) <= 0
+    assert (scale < 0.2) == (not inverted.any())
+    np.testing.assert_array_equal(np.asarray(new)[inverted], 0.0)
+    np.testing.assert_allclose(np.asarray(new)[~inverted], np.asarray(ref)[~inverted],
+                               rtol=1e-12, atol=1e-12 * float(np.abs(ref).max()))
+
+
+@pytest.mark.parametrize("plane", ["strain", "stress"])
+def test_element_hessians_are_the_hessian_of_the_energy(plane):
+    """Void, faint and solid elements at a large deformation: the element tangents (constant
+    small-strain matrices plus the finite-strain correction) assemble to autodiff's Hessian."""
+    mesh = StructuredMesh(6, 4, 6.0, 4.0)
+    rng = np.random.default_rng(1)
+    rho = rng.choice([0.0, 0.005, 0.011, 0.3, 1.0], size=mesh.shape)
+    term = ElasticTerm.create(mesh, Material(E=1.5, nu=0.45, plane=plane))
+    data = {"densities": jnp.asarray(rho)}
+    u = jnp.asarray(0.05 * rng.standard_normal(mesh.n_dofs))
+    ke = np.asarray(term.element_hessians(u, data))
+    K = np.zeros((mesh.n_dofs, mesh.n_dofs))
+    for e, d in enumerate(mesh.element_dofs):
+        K[np.ix_(d, d)] += ke[e]
+    ref = np.asarray(jax.hessian(term.energy)(u, data))
+    np.testing.assert_allclose(K, ref, rtol=0, atol=1e-11 * np.abs(ref).max())
