@@ -310,16 +310,33 @@ class SoftContactTerm:
                               self._pair_points(rr, eg, lg, eo_, lo_), len_g, len_o_, mask,
                               c["kappa"], lam, beta, tang)
 
-        h = jax.vmap(jax.hessian(pair))(u[dofs], c["u_ref"][dofs], c["element"][i],
-                                        c["local"][i], c["length"][i], active, eo, lo, len_o,
-                                        s["lam"][i, j], s["beta"][i, j], s["tangent"][i, j])
-        h = project_psd(jnp.where(active[:, None, None], h, 0.0))
+        args = (u[dofs], c["u_ref"][dofs], c["element"][i], c["local"][i], c["length"][i],
+                active, eo, lo, len_o, s["lam"][i, j], s["beta"][i, j], s["tangent"][i, j])
+
+        def hessians(n):  # the first n slots (the active pairs come first), zeros after
+            h = jax.vmap(jax.hessian(pair))(*(a[:n] for a in args))
+            h = project_psd(jnp.where(active[:n, None, None], h, 0.0))
+            return jnp.concatenate([h, jnp.zeros((self.pair_capacity - n, 16, 16), h.dtype)])
+
+        # A grasp has a few to a few dozen active pairs of the 256 slots: their Hessians
+        # (and PSD projections) are computed in the first slots alone when they fit there.
+        few = self._few_slots
+        h = jax.lax.cond(jnp.sum(active) <= few, lambda: hessians(few),
+                         lambda: hessians(self.pair_capacity))
         n_el1 = self.body_mesh.n_elements
         n_el = n_el1 + self.obj.mesh.n_elements
         contact = jnp.zeros((n_el, 8, 8), u.dtype)
         contact = contact.at[c["element"][i]].add(h[:, :8, :8]).at[n_el1 + eo].add(h[:, 8:, 8:])
         pairs = h.at[:, :8, :8].set(0.0).at[:, 8:, 8:].set(0.0)
         return CoupledHessian(jnp.zeros((n_el, 8, 8), u.dtype), contact, pairs, dofs)
+
+    @property
+    def _few_slots(self) -> int:
+        """Pair slots whose Hessians are computed when no more pairs are active: 32 on the
+        CPU; all of them elsewhere, where ``vmap`` would evaluate both branches."""
+        if jax.default_backend() != "cpu":
+            return self.pair_capacity
+        return min(self.pair_capacity, 32)
 
     def overflow(self, u, data):
         """Segment pairs that carry energy and that the selection cannot hold (int32, 0 when

@@ -318,14 +318,54 @@ class ContactTerm:
 
         x = jnp.concatenate([ue, jnp.broadcast_to(self._poses(u).reshape(-1),
                                                   (ue.shape[0], 3 * m))], axis=1)
-        hess = jax.vmap(jax.hessian(segment), (0, 0, 0, 0, 0, 0, None, 0, 0, 0))(
-            x, ur, *self._args(c))
-        hess = jnp.where(c["mask"][:, None, None], hess, 0.0)
-        blocks = jax.ops.segment_sum(hess[:, :8, :8], c["element"], self.n_elements)
+        args = self._args(c)
+        axes = (0, 0, 0, 0, 0, 0, None, 0, 0, 0)
+
+        def hessians(rows, valid):
+            sub = [a if ax is None else a[rows] for a, ax in zip((x, ur, *args), axes,
+                                                                 strict=True)]
+            hess = jax.vmap(jax.hessian(segment), axes)(*sub)
+            hess = jnp.where(valid[:, None, None], hess, 0.0)
+            return hess, jax.ops.segment_sum(hess[:, :8, :8], c["element"][rows],
+                                             self.n_elements)
+
         if m == 0:
-            return blocks
+            # Only segments within dhat of an obstacle, or carrying lagged friction, have a
+            # non-zero Hessian: a few dozen of the hundreds of slots in a grasp. They are
+            # gathered into ``_active_slots`` slots (every slot when more are active).
+            active = self._active(u, c)
+            cap, n_act = self._active_slots, jnp.sum(active)
+            rows = jnp.nonzero(active, size=cap, fill_value=0)[0]
+            return jax.lax.cond(
+                n_act <= cap, lambda: hessians(rows, jnp.arange(cap) < n_act)[1],
+                lambda: hessians(jnp.arange(self.capacity), c["mask"])[1])
+        hess, blocks = hessians(jnp.arange(self.capacity), c["mask"])
         return CoupledHessian(blocks, jnp.zeros_like(blocks),
                               *self._pose_blocks(hess, c["element"], u.shape[0]))
+
+    @property
+    def _active_slots(self) -> int:
+        """Segment slots whose Hessians are computed when no more are active: an eighth of
+        the capacity on the CPU (at least 32); every slot elsewhere, where ``vmap`` would
+        evaluate both branches."""
+        if jax.default_backend() != "cpu":
+            return self.capacity
+        return min(self.capacity, max(32, self.capacity // 8))
+
+    def _active(self, u, c):
+        """Segments whose energy has a non-zero Hessian, bool ``[capacity]``: a pair within
+        dhat (the barrier and its derivatives vanish from dhat on) or lagged friction."""
+        ue, _ = self._per_segment(u, c)
+        poses = self._poses(u)
+
+        def one(ue_s, element, local, lam):
+            pa, pb = self._endpoints(ue_s, element, local)
+            near = self._per_obstacle("sq_distances", pa, pb, poses) < self.dhat ** 2
+            if self.model.frictional:
+                near = near | (jnp.asarray(self.pair_mu, ue.dtype) * lam != 0)
+            return jnp.any(near)
+
+        return c["mask"] & jax.vmap(one)(ue, c["element"], c["local"], c["lam"])
 
     def _pose_blocks(self, hess, element, n_dofs):
         """16 x 16 body-pose blocks from the segments' Hessians ``[cap, 8 + 3m, 8 + 3m]``.
