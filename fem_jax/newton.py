@@ -54,6 +54,9 @@ class NewtonStatus(enum.IntEnum):
     #: Set by the simulator: the contact boundary has more segments than its capacity, or a
     #: step ended with more active body-object pairs than ``pair_capacity``.
     CAPACITY_EXCEEDED = 6
+    #: Set by a caller that rules a design out before simulating it (a task whose constraint
+    #: the decoded design already violates): nothing was simulated.
+    NOT_SIMULATED = 7
 
 
 @dataclasses.dataclass(frozen=True)

@@ -195,3 +195,41 @@ def test_bad_input():
     state = start(engine)
     with pytest.raises(ValueError, match="widths"):
         engine.tell(state, jnp.zeros((8, N_VAR)), jnp.zeros((8, 3)), jnp.zeros((8, 2)))
+
+
+@pytest.mark.parametrize("tiebreak_space", ["descriptors", "objectives"])
+def test_infeasible_objectives_are_never_read(tiebreak_space):
+    """Constraint-domination ranks infeasible rows by their violation alone: a run in which
+    every infeasible design's objectives are replaced (by zeros, as a task that does not
+    simulate such designs reports them, or by noise) keeps the same populations and fronts,
+    generation for generation. This is what lets the grasp task skip their simulations."""
+    engine = make_engine(pop_size=24, k=3, kappa=3, tiebreak_space=tiebreak_space)
+
+    def evaluate(fill):
+        def ev(x):
+            f = zdt1(x)
+            g = x[:, 1] - 0.04  # most of the initial designs infeasible
+            bad = g > 0
+            junk = {"zeros": jnp.zeros_like(f), "noise": jnp.sin(97.0 * x[:, :2]) - 2.0}
+            return jnp.where(bad[:, None], junk[fill] if fill else f, f), x[:, :3], g
+        return ev
+
+    runs = {}
+    for fill in (None, "zeros", "noise"):
+        state = start(engine, seed=4, evaluate=evaluate(fill))
+        step = jax.jit(lambda s, fill=fill: engine.step(s, evaluate(fill))[0])
+        history = []
+        for _ in range(6):
+            state = step(state)
+            history.append(state)
+        runs[fill] = history
+    mixed = [0 < (np.asarray(s.constraints) <= 0).sum() < engine.pop_size for s in runs[None]]
+    assert sum(mixed) >= 3  # populations that hold feasible and infeasible designs together
+    for fill in ("zeros", "noise"):
+        for plain, other in zip(runs[None], runs[fill], strict=True):
+            np.testing.assert_array_equal(np.asarray(plain.genotypes), np.asarray(other.genotypes))
+            np.testing.assert_array_equal(np.asarray(plain.constraints),
+                                          np.asarray(other.constraints))
+            feasible = np.asarray(plain.constraints) <= 0
+            np.testing.assert_array_equal(np.asarray(plain.objectives)[feasible],
+                                          np.asarray(other.objectives)[feasible])

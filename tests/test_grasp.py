@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import shapely
 
+from fem_jax.newton import NewtonStatus
 from pdns_jax import config as config_lib
 from pdns_jax.config import ConfigError
 from pdns_jax.genotype import Population
@@ -113,12 +114,19 @@ def test_hypervolume_counts_fingers_that_hold_some_objects(task, evaluated):
 
 
 def test_over_the_volume_limit_is_infeasible(task, designs, evaluated):
-    """The constraint is V - V_max for a linked design whose simulations converged."""
+    """The constraint is V - V_max for a linked design whose simulations converged, and for a
+    linked design over the volume limit, which is not simulated (its objectives are 0)."""
     _, ev = evaluated
     rho = jax.vmap(lambda n, a: task.design(n, a)[1])(designs.nodes, designs.alive)
     volume = np.asarray(rho).mean(axis=(1, 2))
     assert volume[2] > task.volume_limit > volume[0]
     np.testing.assert_allclose(ev.constraints, volume - task.volume_limit, rtol=1e-12)
+    assert np.all(ev.extras["status"][2] == NewtonStatus.NOT_SIMULATED)
+    assert int(ev.status[2]) == NewtonStatus.NOT_SIMULATED
+    np.testing.assert_array_equal(ev.objectives[2], 0.0)
+    assert np.all(ev.extras["status"][:2] == 0)
+    for sc in task.scenarios:
+        assert np.all(ev.extras["histories"][sc.name]["iterations"][2] == 0)
 
 
 def test_objectives_do_not_depend_on_batch_order(designs, evaluated):

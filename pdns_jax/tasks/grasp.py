@@ -21,11 +21,16 @@ area on the object (mm^2), integrated over the pull displacement ``s`` in [0, de
     energy_pull:  w * max_t E_object(t) - int F_pull ds   (N mm; w = energy_weight)
     pull:         -int F_pull ds                          (N mm)
 
-Constraint (feasible when <= 0): ``V - V_max`` for designs whose graph links F and S and whose
-simulations all converged, with ``V`` the volume fraction of the domain; ``1 + max(V - V_max,
-0)`` otherwise, so constraint-domination ranks such designs below every feasible one. A failed
-simulation (its status is kept per scenario) scores ``max(value of its history up to the
-failure, 0)``: finite, and never better than a finger that holds nothing.
+Constraint (feasible when <= 0), with ``V`` the volume fraction of the domain: ``1 + max(V -
+V_max, 0)`` for a design whose graph does not link F and S; ``V - V_max`` for a linked design
+over the volume limit; for a linked design within it, ``V - V_max`` when its simulations all
+converged and ``1`` when one failed. Constraint-domination ranks infeasible designs by their
+violation alone and never reads their objectives, so designs that the decode already shows
+infeasible (unlinked, or over the volume limit) are not simulated (``skip_infeasible``): their
+objectives are 0 and their per-scenario status ``NOT_SIMULATED``, and the run's populations and
+fronts are the same as with every design simulated. A failed simulation (its status is kept per
+scenario) scores ``max(value of its history up to the failure, 0)``: finite, and never better
+than a finger that holds nothing.
 
 Admissible region: ``D`` minus every scenario's object grown by ``clearance`` and minus the band
 of width ``clearance`` along the symmetry plane, rounded to the whole elements of the mesh that
@@ -47,7 +52,7 @@ from fem_jax.contact import ContactModel, Disc, Polygon, Wall
 from fem_jax.contact.soft import SoftDisc
 from fem_jax.materials import Material
 from fem_jax.mesh import StructuredMesh
-from fem_jax.newton import NewtonConfig
+from fem_jax.newton import NewtonConfig, NewtonStatus
 from fem_jax.simulate import Scene, make_simulator, pad_dirichlet
 from pdns_jax.descriptors import DEFAULT_DESCRIPTOR, DescriptorInput, check_names, descriptor
 from pdns_jax.genotype import DesignSpace, Population
@@ -254,6 +259,7 @@ class GraspTask:
     features: tuple[str, ...] = DEFAULT_DESCRIPTOR
     fem_batch: int | None = None  # simulations vmapped together; None: the whole batch at once
     name: str = "grasp"
+    skip_infeasible: bool = True  # designs infeasible from the decode alone are not simulated
 
     @property
     def n_objectives(self) -> int:
@@ -285,19 +291,31 @@ class GraspTask:
         graph = decode_graph(nodes, alive, self.space)
         return graph, densities(graph, self.rasteriser)
 
-    def simulate(self, rho, scenario: Scenario):
+    def simulate(self, rho, scenario: Scenario, skip=None):
         """Objective ``[B]``, status ``[B]`` and histories of ``scenario`` for densities
-        ``[B, nely, nelx]``."""
+        ``[B, nely, nelx]``; designs where ``skip`` (bool ``[B]``) is true are not simulated
+        (objective 0, zero histories, status ``NOT_SIMULATED``)."""
         path = jnp.asarray(scenario.path, rho.dtype)
+        skip = jnp.zeros(rho.shape[0], bool) if skip is None else skip
 
-        def one(r):
+        def run(r):
             return scenario_outputs(scenario, scenario.simulate(r, path))
 
+        def not_run(r):
+            shapes = jax.eval_shape(run, r)
+            value, status, history = jax.tree_util.tree_map(
+                lambda x: jnp.zeros(x.shape, x.dtype), shapes)
+            return value, jnp.full_like(status, NewtonStatus.NOT_SIMULATED), history
+
+        def one(args):
+            r, s = args
+            return jax.lax.cond(s, not_run, run, r)
+
         if self.fem_batch is None:
-            return jax.vmap(one)(rho)
+            return jax.vmap(one)((rho, skip))
         if self.fem_batch == 1:  # a plain scan: 1.4 vs 2.2 s per design with batch_size=1
-            return jax.lax.map(one, rho)
-        return jax.lax.map(one, rho, batch_size=self.fem_batch)
+            return jax.lax.map(one, (rho, skip))
+        return jax.lax.map(one, (rho, skip), batch_size=self.fem_batch)
 
     def evaluate(self, population: Population) -> Evaluation:
         """Batched evaluation of ``population`` (``nodes [B, n_max, 4]``); jittable.
@@ -310,10 +328,16 @@ class GraspTask:
             return (graph, *rasterise(graph, self.rasteriser))
 
         graphs, rho, overflow = jax.vmap(decode)(population.nodes, population.alive)
+        volume = rho.mean(axis=(1, 2))
+        seed = jnp.arange(self.space.n_max) == 0
+        linked = jax.vmap(lambda a: reachable(a, seed)[: self.space.n_fixed].all())(
+            graphs.adjacency)
+        excess = volume - self.volume_limit
+        skip = (~linked | (excess > 0)) if self.skip_infeasible else None
         values, statuses, histories = [], [], {}
         sim_rho = rho
         for scenario in self.scenarios:  # a handful of different scenes, unrolled at trace time
-            value, status, history = self.simulate(sim_rho, scenario)
+            value, status, history = self.simulate(sim_rho, scenario, skip)
             # Run the scenarios one after the other: XLA on a CPU otherwise interleaves their
             # loops, which measured 4x slower than the sum of the separate runs.
             sim_rho, value = jax.lax.optimization_barrier((rho, value))
@@ -324,13 +348,8 @@ class GraspTask:
         status = jnp.stack(statuses, 1).astype(jnp.int32)
         failed = status != 0
         first = jnp.take_along_axis(status, jnp.argmax(failed, 1)[:, None], 1)[:, 0]
-        volume = rho.mean(axis=(1, 2))
-        seed = jnp.arange(self.space.n_max) == 0
-        linked = jax.vmap(lambda a: reachable(a, seed)[: self.space.n_fixed].all())(
-            graphs.adjacency)
-        excess = volume - self.volume_limit
-        ok = linked & ~failed.any(1)
-        constraint = jnp.where(ok, excess, 1.0 + jnp.maximum(excess, 0.0))
+        constraint = jnp.where(~linked, 1.0 + jnp.maximum(excess, 0.0), jnp.where(
+            (excess > 0) | ~failed.any(1), excess, 1.0))
         desc = jax.vmap(lambda n, g, r: descriptor(DescriptorInput(n, g, r), self.features))(
             population.nodes, graphs, rho)
         extras = {"status": status, "histories": histories}
