@@ -274,28 +274,29 @@ def test_contact_hessians_of_active_segments_equal_the_full_hessian(slots, monke
     more are active than the slots hold (``slots=2``), over every segment. Either way the
     assembled tangent is autodiff's Hessian of the contact energy, friction included."""
     if slots is not None:
-        monkeypatch.setattr(ContactTerm, "_active_slots", property(lambda self: slots))
+        monkeypatch.setattr(ContactTerm, "_active_slots", lambda self, n: slots)
     mesh = StructuredMesh(10, 3, 10.0, 3.0, y0=0.05)
     wall = Wall((0.0, 1.0), 0.0, mu=0.5, is_object=True)
     disc = Disc((5.0, 4.5), 1.2, mu=0.5)  # far from every segment
-    dirichlet, pad, path = _press(mesh, 8, 0.15, dx=1.0, n_press=4)
-    scene = Scene(mesh, dirichlet, pad, 1, MAT, contact=ContactModel((wall, disc)))
-    sim = make_simulator(scene)
-    h = jax.jit(sim)(jnp.ones(mesh.shape), jnp.asarray(path))
-    assert int(h.status) == NewtonStatus.CONVERGED
-    layer, rigid = sim.contact, sim.contact.rigid
-    u_ref = h.u
-    u = h.u + 0.002 * jnp.asarray(np.random.default_rng(0).standard_normal(mesh.n_dofs))
-    data, _, _, _ = layer.init_data(jnp.ones(mesh.shape), jnp.zeros_like(u), u.dtype)
+    layer = ContactLayer.create(mesh, ContactModel((wall, disc)), MAT)
+    rigid = layer.rigid
+    rng = np.random.default_rng(0)
+    # The block lowered to 0.04 mm above the wall (dhat 0.1 mm), then moved a little: the
+    # bottom row in the barrier's range with lagged friction from the lowered state.
+    u_ref = jnp.tile(jnp.array([0.0, -0.01]), mesh.n_nodes)
+    u = u_ref + jnp.asarray(0.002 * rng.standard_normal(mesh.n_dofs))
+    data, _, ok, _ = layer.init_data(jnp.ones(mesh.shape), jnp.zeros_like(u), u.dtype)
+    assert bool(ok)
     data = layer.lagged(u_ref, dict(data, densities=jnp.ones(mesh.shape), contact=dict(
-        data["contact"], kappa=h.contact.kappa[-1], u_ref=u_ref)))
+        data["contact"], kappa=10.0 * rigid.kappa_min, u_ref=u_ref)))
+    assert float(jnp.abs(data["contact"]["lam"]).max()) > 0
     active = int(jnp.sum(rigid._active(u, data["contact"])))
     assert active >= 8  # the bottom row
-    assert (slots is None) == (active <= rigid._active_slots)
+    assert (slots is None) == (active <= rigid._active_slots(rigid.capacity))
     ke = np.asarray(jax.jit(rigid.element_hessians)(u, data))
     K = np.zeros((mesh.n_dofs, mesh.n_dofs))
     for e, d in enumerate(mesh.element_dofs):
         K[np.ix_(d, d)] += ke[e]
     ref = np.asarray(jax.jit(jax.hessian(rigid.energy))(u, data))
-    np.testing.assert_allclose(K, ref, rtol=0, atol=1e-9 * np.abs(ref).max())
     assert np.abs(ref).max() > 0
+    np.testing.assert_allclose(K, ref, rtol=0, atol=1e-9 * np.abs(ref).max())

@@ -329,28 +329,28 @@ class ContactTerm:
             return hess, jax.ops.segment_sum(hess[:, :8, :8], c["element"][rows],
                                              self.n_elements)
 
+        every = jnp.arange(c["mask"].shape[0])
         if m == 0:
             # Only segments within dhat of an obstacle, or carrying lagged friction, have a
             # non-zero Hessian: a few dozen of the hundreds of slots in a grasp. They are
             # gathered into ``_active_slots`` slots (every slot when more are active).
             active = self._active(u, c)
-            cap, n_act = self._active_slots, jnp.sum(active)
+            cap, n_act = self._active_slots(every.shape[0]), jnp.sum(active)
             rows = jnp.nonzero(active, size=cap, fill_value=0)[0]
             return jax.lax.cond(
                 n_act <= cap, lambda: hessians(rows, jnp.arange(cap) < n_act)[1],
-                lambda: hessians(jnp.arange(self.capacity), c["mask"])[1])
-        hess, blocks = hessians(jnp.arange(self.capacity), c["mask"])
+                lambda: hessians(every, c["mask"])[1])
+        hess, blocks = hessians(every, c["mask"])
         return CoupledHessian(blocks, jnp.zeros_like(blocks),
                               *self._pose_blocks(hess, c["element"], u.shape[0]))
 
-    @property
-    def _active_slots(self) -> int:
-        """Segment slots whose Hessians are computed when no more are active: an eighth of
-        the capacity on the CPU (at least 32); every slot elsewhere, where ``vmap`` would
-        evaluate both branches."""
+    def _active_slots(self, n_slots: int) -> int:
+        """Of ``n_slots`` segment slots, those whose Hessians are computed when no more are
+        active: an eighth on the CPU (at least 32); every slot elsewhere, where ``vmap``
+        would evaluate both branches."""
         if jax.default_backend() != "cpu":
-            return self.capacity
-        return min(self.capacity, max(32, self.capacity // 8))
+            return n_slots
+        return min(n_slots, max(32, n_slots // 8))
 
     def _active(self, u, c):
         """Segments whose energy has a non-zero Hessian, bool ``[capacity]``: a pair within
