@@ -12,17 +12,21 @@ Method, per call on the host (``jax.pure_callback``; ``vmap`` runs one call per 
 1. The free DOFs are numbered in a static band ordering (:class:`BandLayout`: DOFs sorted by
    their node's coordinate along the longer side of the body, then across it), compacted: the
    bandwidth of the compacted matrix is at most that of the whole mesh, and it shrinks with the
-   void (a finger that fills half a column has half a column's bandwidth).
+   void (a finger that fills half a column has half a column's bandwidth). With coupling
+   blocks (contact between two bodies, self-contact), whose DOFs the static ordering can keep
+   far apart, the compacted system is renumbered by reverse Cuthill-McKee.
 2. The lower band of the compacted matrix is assembled with one ``bincount`` of the element
    (and pair) entries whose two DOFs are free.
 3. LAPACK ``?pbtrf`` factors it, ``?pbtrs`` solves; one step of iterative refinement with
    the same factor (as the block solver does). A failed factor (``info > 0``) or a pivot below
    ``pivot_tol`` times its diagonal entry means not positive definite.
 
-Why on the host: at 1 mm this factor is about 11x faster than the pure-JAX block Cholesky of
-``fem_jax.solvers`` on the same matrix (``docs/benchmarks.md``), and an ordering that skips the
-void needs shapes that change per design, which a host call handles and a traced kernel does
-not. The block Cholesky stays the path for accelerators (``method="block"``).
+Why on the host: on the reference finger at 1 mm the whole solve takes 2.5-3.3 ms against
+12.7-13.4 ms for the pure-JAX block Cholesky of ``fem_jax.solvers`` on the same system
+(``docs/benchmarks.md``), and an ordering that skips the void needs shapes that change per
+design, which a host call handles and a traced kernel does not. The block Cholesky stays the
+path for accelerators (``method="block"``). No capacity can overflow: the host sizes the band
+per call.
 """
 
 from __future__ import annotations
@@ -101,18 +105,20 @@ def _host_solve(layout: BandLayout, refine: int, pivot_tol: float, ke, free, spr
     pos[layout.order[in_order]] = np.arange(nf)
 
     rows, cols, vals = pos[layout.rows], pos[layout.cols], ke.reshape(-1)[layout.entry]
+    coupled = False
     if pairs is not None and pairs.shape[0]:
         pd = np.asarray(pair_dofs, np.int64)
         pi = np.broadcast_to(pd[:, :, None], pairs.shape)
         pj = np.broadcast_to(pd[:, None, :], pairs.shape)
         pv = np.asarray(pairs)
         sel = (layout.rank[pi] >= layout.rank[pj]) & (pv != 0)
+        coupled = bool(sel.any())
         rows = np.concatenate([rows, pos[pi[sel]]])
         cols = np.concatenate([cols, pos[pj[sel]]])
         vals = np.concatenate([vals, pv[sel]])
     keep = (rows >= 0) & (cols >= 0)
     rows, cols, vals = rows[keep], cols[keep], vals[keep]
-    if pairs is not None and pairs.shape[0]:
+    if coupled:
         # Contact couples DOFs the static ordering keeps apart (an object's element spans
         # several body columns): reverse Cuthill-McKee on this system's graph. On a soft
         # disc pressed by a finger at 1 mm it cuts the bandwidth from 228 to 87.

@@ -23,14 +23,19 @@ Contract of :func:`solve_spd` (one design; batch with ``jax.vmap``)::
   bad solve (``benchmarks/solver_accuracy.py``). ``u`` is all zeros when ``status == 1``
   and always finite; gradients are zero for failed solves.
 
-Method: when DOFs are ordered strip by strip (node columns if ``nelx >= nely``, else node rows),
-the assembled matrix is block tridiagonal with ``n_strips = max(nelx, nely) + 1`` diagonal blocks
-of size ``b = 2 (min(nelx, nely) + 1)``. A block Cholesky factorisation (``lax.scan`` over the
-strips, dense Cholesky and triangular solves on ``b x b`` blocks) is exact like a sparse direct
-solver, so it keeps its accuracy on void-heavy designs at stiffness contrast 1e-9 where
-preconditioned iterative solvers stall, and it batches over designs with ``vmap`` on CPU and GPU.
-Cost per design: about ``5 b^3 n_strips`` flops, memory ``4 b^2 n_strips`` floats at peak
-(``2 b^2 n_strips`` kept for the adjoint). The choice
+Methods (``method=``): ``"banded"`` (the default on the CPU) hands the system to the host and
+factors its free DOFs only with LAPACK's banded Cholesky (:mod:`fem_jax.banded`: the fixed DOFs,
+and with them the void nodes Newton eliminates, are never factored); ``"block"`` (the default on
+accelerators) is the pure-JAX block Cholesky below. Both give the same statuses and adjoint.
+
+Block method: when DOFs are ordered strip by strip (node columns if ``nelx >= nely``, else node
+rows), the assembled matrix is block tridiagonal with ``n_strips = max(nelx, nely) + 1``
+diagonal blocks of size ``b = 2 (min(nelx, nely) + 1)``. A block Cholesky factorisation
+(``lax.scan`` over the strips, dense Cholesky and triangular solves on ``b x b`` blocks) is
+exact like a sparse direct solver, so it keeps its accuracy on void-heavy designs at stiffness
+contrast 1e-9 where preconditioned iterative solvers stall, and it batches over designs with
+``vmap`` on CPU and GPU. Cost per design: about ``5 b^3 n_strips`` flops, memory
+``4 b^2 n_strips`` floats at peak (``2 b^2 n_strips`` kept for the adjoint). The choice
 is measured against CHOLMOD and SuperLU in ``benchmarks/linear_throughput.py``.
 
 Gradients: ``solve_spd`` has a custom VJP (adjoint method) that reuses the factorisation: with
