@@ -136,7 +136,8 @@ def _host_solve(layout: BandLayout, refine: int, pivot_tol: float, ke, free, spr
     kd = int(off.max()) if off.size else 0
     ab = np.bincount(off * nf + cols, weights=vals, minlength=(kd + 1) * nf)
     ab = ab.reshape(kd + 1, nf).astype(ke.dtype, copy=False)
-    ab[0] += np.asarray(springs)[fdofs]
+    springs_f = np.asarray(springs)[fdofs]
+    ab[0] += springs_f
     diag = ab[0].copy()
 
     pbtrf, pbtrs = _lapack(ab.dtype.char)
@@ -145,11 +146,13 @@ def _host_solve(layout: BandLayout, refine: int, pivot_tol: float, ke, free, spr
     if not ok:
         return np.zeros_like(x), np.False_
 
+    strict = off > 0
+    r_s, c_s, v_s = rows[strict], cols[strict], vals[strict]
+
     def matvec(v):  # lower-band entries, mirrored off the diagonal
         y = np.bincount(rows, weights=vals * v[cols], minlength=nf)
-        strict = off > 0
-        y += np.bincount(cols[strict], weights=vals[strict] * v[rows[strict]], minlength=nf)
-        return y + np.asarray(springs)[fdofs] * v
+        y += np.bincount(c_s, weights=v_s * v[r_s], minlength=nf)
+        return y + springs_f * v
 
     rhs = b[fdofs]
     sol, _ = pbtrs(factor, rhs, lower=1)

@@ -11,9 +11,9 @@ the body by contact blocks.
 Linear solve (:func:`coupled_solve`), two methods:
 
 * ``"banded"`` (the CPU default): one direct solve of the whole coupled system on the host,
-  LAPACK's banded Cholesky of the free DOFs (:mod:`fem_jax.banded`), with the DOFs of both
-  bodies in one band ordering by their node positions (the object's nodes between the body's
-  columns), so the contact blocks stay inside the band;
+  LAPACK's banded Cholesky of the free DOFs (:mod:`fem_jax.banded`): the DOFs of both bodies
+  in one ordering by node position, renumbered by reverse Cuthill-McKee whenever a contact
+  block is active, so the coupling stays inside a narrow band;
 * ``"pcg"`` (accelerators): preconditioned conjugate gradients on the eliminated system,
   preconditioned by each body's own exact block-Cholesky factorisation (the element matrices of
   the body, contact diagonal blocks included). The preconditioned operator is the identity plus

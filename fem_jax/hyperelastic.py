@@ -44,6 +44,7 @@ island) is grounded by the ``e_min`` springs of the void elements around it.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import jax
@@ -170,8 +171,6 @@ class ElasticTerm:
       grads, weights: from :func:`q4_geometry` (use :meth:`create`).
       j_min_ratio: the step filter keeps ``J >= j_min_ratio * J_current`` at every Gauss point
         of every element whose finite-strain energy is evaluated.
-      k_lin: ``[n_el, 8, 8]`` each element's small-strain stiffness at unit stiffness scale
-        (N/mm; from :meth:`create`).
     """
 
     mesh: StructuredMesh
@@ -180,7 +179,6 @@ class ElasticTerm:
     grads: np.ndarray
     weights: np.ndarray
     j_min_ratio: float = 0.1
-    k_lin: np.ndarray | None = None  # set by create
 
     @classmethod
     def create(cls, mesh, material=None, void=None, coords=None, j_min_ratio: float = 0.1):
@@ -189,10 +187,16 @@ class ElasticTerm:
         material = Material() if material is None else material
         void = VoidModel() if void is None else void
         grads, weights = q4_geometry(mesh, coords, material.thickness)
-        c_lin = linear_tangent(material.mu, material.lam, material.plane)
-        k_lin = np.einsum("eq,eqaj,ijkl,eqbl->eaibk", weights, grads, c_lin, grads)
-        return cls(mesh, material, void, grads, weights, j_min_ratio,
-                   k_lin.reshape(-1, 8, 8))
+        return cls(mesh, material, void, grads, weights, j_min_ratio)
+
+    @functools.cached_property
+    def k_lin(self) -> np.ndarray:
+        """``[n_el, 8, 8]`` each element's small-strain stiffness at unit stiffness scale
+        (N/mm), computed once."""
+        m = self.material
+        c_lin = linear_tangent(m.mu, m.lam, m.plane)
+        k = np.einsum("eq,eqaj,ijkl,eqbl->eaibk", self.weights, self.grads, c_lin, self.grads)
+        return k.reshape(-1, 8, 8)
 
     @property
     def nonlinear(self) -> bool:
@@ -205,11 +209,7 @@ class ElasticTerm:
         """Energy density (MPa) at one Gauss point with displacement gradient ``h [2, 2]``."""
         m = self.material
         w_lin = linear_energy_density(h, m.mu, m.lam, m.plane)
-        if not self.nonlinear:
-            return w_lin
-        gh = gamma * h
-        return (neo_hookean_energy_density(gh, m.mu, m.kappa, m.plane)
-                - linear_energy_density(gh, m.mu, m.lam, m.plane) + w_lin)
+        return w_lin + self._correction(h, gamma) if self.nonlinear else w_lin
 
     def _gauss_state(self, u, data):
         """Displacement gradients ``[n_el, 4, 2, 2]``, Gauss weights x stiffness ``[n_el, 4]``
@@ -252,7 +252,7 @@ class ElasticTerm:
         """Element Hessians ``[n_el, 8, 8]`` (N/mm) in the DOF order of ``mesh.element_dofs``.
 
         With ``W = W_lin(H) + [W_NH(gamma H) - W_lin(gamma H)]``: the linear part is the
-        element's constant matrix ``s_e k_lin_e`` (computed once, in :meth:`create`), the
+        element's constant matrix ``s_e k_lin_e`` (:attr:`k_lin`, computed once), the
         bracket's tangent is zero on void elements (``gamma = 0``) and in closed form
         elsewhere (:func:`~fem_jax.materials.neo_hookean_tangent_plane_strain`; autodiff in
         plane stress), contracted with the shape-function gradients.

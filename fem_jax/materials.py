@@ -87,20 +87,25 @@ class Material:
         return self.kappa - 2.0 * self.mu / 3.0
 
 
+def _lam_eff(mu, lam, plane):
+    """Lame's lambda in plane strain; ``2 lam mu / (lam + 2 mu)`` in plane stress."""
+    return lam if plane == "strain" else 2.0 * lam * mu / (lam + 2.0 * mu)
+
+
 def linear_energy_density(H, mu, lam, plane: str = "strain"):
     """Small-strain energy ``mu eps:eps + lam/2 tr(eps)^2`` (MPa) of ``H`` ``[2, 2]``.
 
     In plane stress ``lam`` is replaced by ``2 lam mu / (lam + 2 mu)`` (``sigma33 = 0``).
     """
     eps = 0.5 * (H + H.T)
-    lam_eff = lam if plane == "strain" else 2.0 * lam * mu / (lam + 2.0 * mu)
+    lam_eff = _lam_eff(mu, lam, plane)
     return mu * jnp.sum(eps * eps) + 0.5 * lam_eff * jnp.trace(eps) ** 2
 
 
 def linear_tangent(mu, lam, plane: str = "strain") -> np.ndarray:
     """``d^2 W_lin / dH^2`` ``[2, 2, 2, 2]`` (MPa) of :func:`linear_energy_density`, a
     constant: ``mu (d_ik d_jl + d_il d_jk) + lam_eff d_ij d_kl``."""
-    lam_eff = lam if plane == "strain" else 2.0 * lam * mu / (lam + 2.0 * mu)
+    lam_eff = _lam_eff(mu, lam, plane)
     d = np.eye(2)
     return (mu * (np.einsum("ik,jl->ijkl", d, d) + np.einsum("il,jk->ijkl", d, d))
             + lam_eff * np.einsum("ij,kl->ijkl", d, d))
@@ -157,8 +162,8 @@ def _log_f33_jvp(primals, tangents):
 
 def neo_hookean_tangent_plane_strain(H, mu, kappa):
     """``d^2 W / dH^2`` ``[..., 2, 2, 2, 2]`` (MPa) of the plane-strain Neo-Hookean density at
-    ``H [..., 2, 2]``, in closed form (equal to autodiff of :func:`neo_hookean_energy_density`,
-    a fifth of its cost); zero where ``det(I + H) <= 0``.
+    ``H [..., 2, 2]``, in closed form (equal to autodiff of :func:`neo_hookean_energy_density`);
+    zero where ``det(I + H) <= 0``.
 
     With ``W = A(J) + B(J) (I1 + 1)``, ``A = kappa/4 (J^2 - 1 - 2 ln J) - 3 mu / 2``,
     ``B = mu/2 J^(-2/3)``, ``dJ/dF = cof F`` and ``d^2 J/dF00 dF11 = -d^2 J/dF01 dF10 = 1``::
