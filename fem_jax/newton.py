@@ -156,7 +156,7 @@ def _diagonal(ke, edofs, u):
 
 def newton_solve(potential, mesh, linear_solve, data, u0, fixed, u_target,
                  config: NewtonConfig = NewtonConfig(), force_scale=0.0, skip=False,
-                 reaction_dofs=None):
+                 reaction_dofs=None, max_iters=None):
     """Minimise ``potential.energy(u, data)`` with ``u = u_target`` on ``fixed`` DOFs.
 
     Args:
@@ -176,6 +176,8 @@ def newton_solve(potential, mesh, linear_solve, data, u0, fixed, u_target,
         moment, is left out).
       skip: bool; if true the solve is not attempted (returns ``u0`` with ``INVALID_INPUT``):
         lets a time stepper stop a design that failed earlier without leaving the batch.
+      max_iters: optional (traced) int, a smaller budget than ``config.max_iters`` for this
+        solve (adaptive stepping cuts a substep that needs more).
 
     Returns:
       :class:`NewtonResult`.
@@ -186,6 +188,8 @@ def newton_solve(potential, mesh, linear_solve, data, u0, fixed, u_target,
     u_target = jnp.where(fixed, u_target, 0.0).astype(dtype)
 
     reacting = fixed if reaction_dofs is None else fixed & reaction_dofs
+    budget = (config.max_iters if max_iters is None
+              else jnp.minimum(jnp.asarray(max_iters, jnp.int32), config.max_iters))
 
     def residual_norms(g):
         return (jnp.linalg.norm(jnp.where(free, g, 0.0)),
@@ -290,7 +294,7 @@ def newton_solve(potential, mesh, linear_solve, data, u0, fixed, u_target,
         status = jnp.where(
             ~lin_ok, NewtonStatus.LINEAR_SOLVE_FAILED,
             jnp.where(~step_ok, NewtonStatus.LINE_SEARCH_FAILED,
-                      jnp.where(it >= config.max_iters, NewtonStatus.BUDGET_EXHAUSTED,
+                      jnp.where(it >= budget, NewtonStatus.BUDGET_EXHAUSTED,
                                 NewtonStatus.CONVERGED)),
         ).astype(jnp.int32)
         conv = accept & converged(u_new, g_new)
@@ -311,7 +315,7 @@ def newton_solve(potential, mesh, linear_solve, data, u0, fixed, u_target,
             g=jnp.where(accept, g_new, s.g), it=it,
             halvings=s.halvings + jnp.where(predictor, 0, k).astype(jnp.int32),
             projected=s.projected + n_proj,
-            status=status, done=conv | ~accept | (it >= config.max_iters),
+            status=status, done=conv | ~accept | (it >= budget),
         )
 
     s = lax.while_loop(lambda s: ~s.done, body, state)

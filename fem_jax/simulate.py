@@ -25,6 +25,18 @@ their poses are held DOFs appended to ``u``, driven like the pads (Newton's pred
 the body with them, the step filter sees their motion). With friction each load step is solved
 ``friction_iterations`` times at most, the lagged normal forces and tangents refreshed from the
 last solution in between.
+
+Adaptive load stepping (``scene.adaptive``, :class:`AdaptiveSteps`, quasi-static only): each
+step of the path is a *keyframe*; between keyframes the path is interpolated linearly and
+walked in substeps of ``2^-level`` steps, the first one the shortest. A substep is cut in half
+(from the same state) when Newton fails or needs more than ``cut_iters`` iterations, or when
+the pads' reactions or the contact force depart from their linear extrapolation over the last
+two substeps by more than ``rtol`` of their scale (contact starts, slip, ride-over), down to
+``2^-levels`` steps; it grows again (doubles) where that error stays below ``rtol / 4``. Every
+keyframe ends a substep. Each accepted substep is a row of the :class:`History` (``t`` holds
+its place on the path in steps, so integrals over the stroke see what the substeps resolve);
+the rows are ``rows_per_step * n_steps`` at most, and when
+they run out the remaining keyframes are reached without cutting (``History.refine_denied``).
 """
 
 from __future__ import annotations
@@ -45,9 +57,41 @@ from fem_jax.mesh import StructuredMesh
 from fem_jax.newton import NewtonConfig, NewtonStatus, newton_solve
 from fem_jax.potential import IncrementalPotential, InertiaTerm, LoadTerm
 
-__all__ = ["Scene", "History", "ContactHistory", "make_simulator", "pad_dirichlet"]
+__all__ = ["Scene", "AdaptiveSteps", "History", "ContactHistory", "make_simulator",
+           "pad_dirichlet"]
 
 _BETA, _GAMMA = 0.25, 0.5
+_T_EPS = 1e-9  # path positions (in steps) closer than this are the same keyframe
+
+
+@dataclasses.dataclass(frozen=True)
+class AdaptiveSteps:
+    """Static options of adaptive load stepping (module docstring).
+
+    Attributes:
+      levels: a step is cut into ``2^levels`` substeps at most (0: uniform steps, the path's).
+      rtol: largest departure of the reactions and the contact force from their linear
+        extrapolation, relative to the largest value seen so far, that a substep may have.
+      rows_per_step: the History holds ``rows_per_step * n_steps`` rows (accepted substeps).
+      cut_iters: Newton budget of a substep that can still be cut: one that needs more is cut
+        (a substep at the last level, or with no rows to spare, has the scene's full budget).
+    """
+
+    levels: int = 3
+    rtol: float = 0.05
+    rows_per_step: int = 4
+    cut_iters: int = 12
+
+    def __post_init__(self):
+        if not (isinstance(self.levels, int) and 0 <= self.levels <= 20):
+            raise ValueError(f"AdaptiveSteps: levels must be an int in [0, 20], got "
+                             f"{self.levels!r}")
+        if not self.rtol > 0:
+            raise ValueError(f"AdaptiveSteps: rtol must be > 0, got {self.rtol!r}")
+        for name in ("rows_per_step", "cut_iters"):
+            value = getattr(self, name)
+            if not (isinstance(value, int) and value >= 1):
+                raise ValueError(f"AdaptiveSteps: {name} must be an int >= 1, got {value!r}")
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -72,6 +116,7 @@ class Scene:
         object's DOFs (``n_dofs + j`` is the object's DOF ``j``).
       contact: a :class:`~fem_jax.contact.ContactModel` (obstacles, barrier and friction
         options) or ``None`` for no contact at all.
+      adaptive: :class:`AdaptiveSteps` or ``None`` (one solve per step of the path).
     """
 
     mesh: StructuredMesh
@@ -88,6 +133,7 @@ class Scene:
     linear_solve: object = None
     record_dofs: np.ndarray | None = None
     contact: ContactModel | None = None
+    adaptive: AdaptiveSteps | None = None
 
     def __post_init__(self):
         n = self.mesh.n_dofs
@@ -103,6 +149,11 @@ class Scene:
             raise ValueError(f"Scene: dt must be > 0, got {self.dt!r}")
         if self.inertia and not self.material.density > 0:
             raise ValueError("Scene: inertia needs material.density > 0")
+        if self.adaptive is not None and not isinstance(self.adaptive, AdaptiveSteps):
+            raise ValueError(f"Scene: adaptive must be AdaptiveSteps or None, got "
+                             f"{type(self.adaptive).__name__}")
+        if self.adaptive is not None and self.inertia:
+            raise ValueError("Scene: adaptive load stepping is quasi-static only (inertia=False)")
         rec = np.zeros(0, np.int64) if self.record_dofs is None else np.asarray(self.record_dofs)
         soft = None if self.contact is None else getattr(self.contact, "soft", None)
         n_rec = n + (soft.mesh.n_dofs if soft is not None else 0)
@@ -218,7 +269,14 @@ class History(NamedTuple):
       status: int32, ``CONVERGED`` or the status of the first failed step (later steps are not
         attempted and repeat the last accepted state).
       failed_step: int32, index of that step or -1.
-      contact: :class:`ContactHistory`, or ``None`` for a scene without contact.
+      t: ``[n_steps]`` place on the path (in steps: row ``i`` of a uniform run is ``i + 1``)
+        of each row's end state.
+      n_rows: int32, rows filled (``n_steps`` without adaptive stepping).
+      refine_denied: bool, adaptive stepping wanted to cut a substep but the rows had run out.
+
+    With adaptive stepping (``scene.adaptive``) every ``[n_steps]`` axis above is ``[n_rows
+    capacity]`` instead, one row per accepted substep; rows past ``n_rows`` repeat the last
+    one (same ``t``, zero iterations), so sums and trapezoids over the rows are unaffected.
     """
 
     u: jax.Array
@@ -233,6 +291,9 @@ class History(NamedTuple):
     step_status: jax.Array
     status: jax.Array
     failed_step: jax.Array
+    t: jax.Array
+    n_rows: jax.Array
+    refine_denied: jax.Array
     contact: ContactHistory | None = None
 
 
@@ -377,14 +438,16 @@ def make_simulator(scene: Scene):
         carry0 = (u0f, v0, a0, g0, jnp.zeros((), dtype), status0.astype(jnp.int32),
                   jnp.where(alive0, -1, 0).astype(jnp.int32), jnp.asarray(0, jnp.int32), ccarry0)
 
-        def newton(data, u, target, force_scale, skip):
-            return newton_solve(potential, solver_mesh, solve, data, u, fixed, target,
-                                scene.newton, force_scale=force_scale, skip=skip,
-                                reaction_dofs=not_angle)
+        def solve_step(data, u, target, force_scale, alive, budget):
+            """Newton for one load step (``budget`` iterations per solve at most); with
+            friction, repeated with refreshed lagged state. Returns the result, the data it
+            ended with and the number of solves."""
 
-        def solve_step(data, u, target, force_scale, alive):
-            """Newton for one load step; with friction, repeated with refreshed lagged state.
-            Returns the result, the data it ended with and the number of solves."""
+            def newton(data, u, target, force_scale, skip):
+                return newton_solve(potential, solver_mesh, solve, data, u, fixed, target,
+                                    scene.newton, force_scale=force_scale, skip=skip,
+                                    reaction_dofs=not_angle, max_iters=budget)
+
             if contact is None:
                 return newton(data, u, target, force_scale, ~alive), data, 1
             data = dict(data, contact=dict(data["contact"], u_ref=u))
@@ -422,7 +485,7 @@ def make_simulator(scene: Scene):
 
         def step(carry, xs):
             u, v, a, g_prev, w_pad, status, failed, k, ccarry = carry
-            target, f, poses = xs
+            target, f, poses, budget = xs
             data = step_data(f)
             force_scale = jnp.linalg.norm(f) if scene.loads else jnp.zeros((), dtype)
             if scene.inertia:
@@ -436,7 +499,7 @@ def make_simulator(scene: Scene):
             if n3:
                 target = target.at[n1 + n2:].set(poses)
             alive = status == NewtonStatus.CONVERGED
-            res, data, n_solves = solve_step(data, u, target, force_scale, alive)
+            res, data, n_solves = solve_step(data, u, target, force_scale, alive, budget)
             n_over = jnp.zeros((), jnp.int32)
             if contact is not None and contact.has_pair_capacity:
                 # Missing pair Hessians explain a failed solve too: report the capacity.
@@ -476,12 +539,105 @@ def make_simulator(scene: Scene):
                     jnp.where((failed < 0) & ~ok, k, failed), k + 1, ccarry), (out, cout)
 
         loads = load_path if scene.loads else jnp.zeros((n_steps, 0), dtype)
-        carry, (out, cout) = lax.scan(step, carry0, (dirichlet_path, loads, pose_path))
-        u, v, _, _, _, status, failed, _, _ = carry
+        xs = (dirichlet_path, loads, pose_path)
+        if scene.adaptive is None:
+            budget = jnp.full(n_steps, scene.newton.max_iters, jnp.int32)
+            carry, (out, cout) = lax.scan(step, carry0, (*xs, budget))
+            t_rows = jnp.arange(1, n_steps + 1).astype(dtype)
+            n_rows, denied, failed = jnp.asarray(n_steps, jnp.int32), jnp.asarray(False), carry[6]
+        else:
+            start = (u0, jnp.zeros_like(loads[0]), jnp.zeros_like(pose_path[0]))
+            m0 = (reactions(g0).ravel(), jnp.zeros(2 if contact is not None else 0, dtype))
+            carry, (out, cout), t_rows, n_rows, denied = _walk(step, carry0, xs, start, m0)
+            t_last = t_rows[n_rows - 1]
+            failed = jnp.where(carry[5] != NewtonStatus.CONVERGED,
+                               jnp.ceil(t_last - _T_EPS) - 1, -1).astype(jnp.int32)
+        u, v, _, _, _, status, _, _, _ = carry
         chist = None
         if contact is not None:
             chist = ContactHistory(*cout, *cstart, u[n1: n1 + n2])
-        return History(u[:n1], v, *out, status, failed, chist)
+        return History(u[:n1], v, *out, status, failed, t_rows, n_rows, denied, chist)
+
+    def _walk(step, carry0, xs, start, m0):
+        """Adaptive stepping (module docstring): ``step`` tried on substeps of the path ``xs``
+        (keyframes; ``start`` is the path at ``t = 0``, ``m0`` the monitored forces there).
+        Returns the final carry, the rows, their ``t``, the rows filled and ``refine_denied``."""
+        ad = scene.adaptive
+        n_steps = xs[0].shape[0]
+        cap = ad.rows_per_step * n_steps
+        dtype = carry0[0].dtype
+        keys = tuple(jnp.concatenate([a[None], x]) for a, x in zip(start, xs, strict=True))
+
+        def at(t):
+            k = jnp.clip(jnp.ceil(t - _T_EPS).astype(jnp.int32), 1, n_steps)
+            w = t - (k - 1)  # keyframes exactly (w = 1): a uniform walk is the scan's
+            return tuple(jnp.where(w >= 1.0, x[k], x[k - 1] + w * (x[k] - x[k - 1]))
+                         for x in keys)
+
+        def monitored(row):
+            out, cout = row
+            force = (cout[0] + cout[1]).ravel() if cout else jnp.zeros(0, dtype)
+            return out[0].ravel(), force
+
+        full_budget = jnp.asarray(scene.newton.max_iters, jnp.int32)
+        shapes = jax.eval_shape(step, carry0, (*at(jnp.asarray(1.0, dtype)), full_budget))[1]
+        rows0 = jax.tree_util.tree_map(lambda a: jnp.zeros((cap,) + a.shape, a.dtype), shapes)
+        tiny = jnp.finfo(dtype).tiny
+        zero = jnp.zeros((), dtype)
+        # The first substep is the shortest (nothing to extrapolate from yet); later ones grow.
+        state0 = (carry0, zero, jnp.asarray(ad.levels, jnp.int32), jnp.asarray(0, jnp.int32), rows0,
+                  jnp.zeros(cap, dtype), (zero - 1.0, m0), (zero, m0),
+                  jax.tree_util.tree_map(lambda m: jnp.linalg.norm(m), m0),
+                  jnp.asarray(0, jnp.int32), jnp.asarray(False), jnp.asarray(False))
+
+        def body(st):
+            carry, t, level, r, rows, t_buf, (ta, ma), (tb, mb), scale, pending, denied, _ = st
+            key = jnp.floor(t + _T_EPS) + 1.0  # the next keyframe
+            forced = cap - r <= n_steps - key + 1  # rows left only for the keyframes ahead
+            t_new = jnp.where(forced, key, jnp.minimum(t + 2.0 ** -level.astype(dtype), key))
+            t_new = jnp.where(key - t_new < _T_EPS, key, t_new)
+            alive = carry[5] == NewtonStatus.CONVERGED
+            can_cut = alive & (level < ad.levels) & ~forced
+            budget = jnp.where(can_cut, min(ad.cut_iters, scene.newton.max_iters), full_budget)
+            new_carry, (out, cout) = step(carry, (*at(t_new), budget))
+            ok = new_carry[5] == NewtonStatus.CONVERGED
+            m = monitored((out, cout))
+            frac = (t_new - tb) / (tb - ta)
+            err = jnp.max(jnp.stack([
+                jnp.linalg.norm(mn - m1 - (m1 - m0_) * frac) / jnp.maximum(
+                    jnp.maximum(sc, jnp.linalg.norm(mn)), tiny)
+                for mn, m1, m0_, sc in zip(m, mb, ma, scale, strict=True)] + [zero]))
+            err = jnp.where(ta >= 0, err, 0.0)  # no extrapolation before the first substep
+            bad = ~ok | (err > ad.rtol)
+            reject = can_cut & bad
+            accept = ~reject
+            out = out[:6] + (out[6] + pending,) + out[7:]
+            keep = lambda new, old: jnp.where(accept, new, old)  # noqa: E731
+            rows = jax.tree_util.tree_map(lambda b, x: b.at[r].set(keep(x, b[r])), rows,
+                                          (out, cout))
+            carry = jax.tree_util.tree_map(keep, new_carry, carry)
+            grow = accept & ok & (err < 0.25 * ad.rtol)
+            state = (carry, keep(t_new, t),
+                     jnp.where(reject, level + 1, jnp.where(grow, jnp.maximum(level - 1, 0),
+                                                            level)),
+                     r + accept.astype(jnp.int32), rows, t_buf.at[r].set(keep(t_new, t_buf[r])),
+                     jax.tree_util.tree_map(keep, (tb, mb), (ta, ma)),
+                     jax.tree_util.tree_map(keep, (t_new, m), (tb, mb)),
+                     jax.tree_util.tree_map(lambda sc, mn: keep(jnp.maximum(
+                         sc, jnp.linalg.norm(mn)), sc), scale, m),
+                     jnp.where(accept, 0, out[6]),
+                     denied | (accept & forced & alive & bad & (ad.levels > 0)), accept & ~ok)
+            return state
+
+        st = lax.while_loop(lambda st: (st[1] < n_steps - _T_EPS) & ~st[-1], body, state0)
+        carry, _, _, r, rows, t_buf = st[:6]
+        filled = jnp.arange(cap) < r
+        idx = jnp.minimum(jnp.arange(cap), r - 1)
+        (out, cout) = jax.tree_util.tree_map(lambda b: b[idx], rows)
+        out = out[:6] + (jnp.where(filled, out[6], 0),) + out[7:]
+        if cout:
+            cout = cout[:6] + (jnp.where(filled, cout[6], 0),) + cout[7:]
+        return carry, (out, cout), t_buf[idx], r, st[10]
 
     simulate.potential, simulate.contact = potential, contact
     return simulate

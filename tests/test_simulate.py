@@ -1,5 +1,8 @@
 """Load stepping: elastica against Bisshopp & Drucker, Newmark energy conservation, inertia
-against quasi-static loading, pad work against stored energy, input validation."""
+against quasi-static loading, pad work against stored energy, input validation, adaptive
+substeps (cut where Newton fails or the force history bends)."""
+
+import dataclasses
 
 import jax
 import jax.numpy as jnp
@@ -10,7 +13,7 @@ from fem_jax.hyperelastic import ElasticTerm
 from fem_jax.materials import Material
 from fem_jax.mesh import StructuredMesh
 from fem_jax.newton import NewtonConfig, NewtonStatus
-from fem_jax.simulate import Scene, make_simulator, pad_dirichlet
+from fem_jax.simulate import AdaptiveSteps, Scene, make_simulator, pad_dirichlet
 
 # Tip deflection v/L of the inextensible elastica under a dead end load (Bisshopp & Drucker
 # 1945), alpha = P L^2 / (E I).
@@ -145,3 +148,96 @@ def test_simulator_input_validation():
     # Densities outside [0, 1] are an invalid design: a status, not an exception.
     h = sim(jnp.full(mesh.shape, 2.0), path)
     assert int(h.status) == NewtonStatus.INVALID_INPUT and int(h.failed_step) == 0
+
+
+def _stretch_scene(n_steps, newton, adaptive=None, stretch=(-3.0, 8.0)):
+    """A 16 x 4 block, left edge held, right edge pulled to ``stretch`` (mm) in ``n_steps``."""
+    mesh = StructuredMesh.unit_elements(16, 4)
+    s = np.linspace(0, 1, n_steps + 1)[1:]
+    tr = np.zeros((n_steps, 2, 2))
+    tr[:, 1] = np.outer(s, stretch)
+    dirichlet, pad, path = pad_dirichlet(mesh, [mesh.edge_nodes("left"),
+                                                mesh.edge_nodes("right")], tr)
+    scene = Scene(mesh, dirichlet, pad, 2, Material(E=1.0, nu=0.4, thickness=1.0),
+                  newton=newton, adaptive=adaptive)
+    return mesh, scene, path
+
+
+def test_adaptive_steps_cut_where_newton_fails_and_reach_the_fine_solution():
+    """A 50 % stretch in 2 steps with a 4-iteration Newton budget: uniform steps fail, adaptive
+    substeps (cut where Newton fails) reach the end state of 32 uniform steps (the elastic
+    end state does not depend on the path)."""
+    tight = NewtonConfig(max_iters=4, rtol=1e-10)
+    mesh, scene, path = _stretch_scene(2, tight)
+    rho = jnp.ones(mesh.shape)
+    coarse = jax.jit(make_simulator(scene))(rho, path)
+    assert int(coarse.status) == NewtonStatus.BUDGET_EXHAUSTED
+    _, fine_scene, fine_path = _stretch_scene(32, NewtonConfig(rtol=1e-10))
+    fine = jax.jit(make_simulator(fine_scene))(rho, fine_path)
+    assert int(fine.status) == NewtonStatus.CONVERGED
+    _, ad_scene, _ = _stretch_scene(2, tight, AdaptiveSteps(levels=5, rtol=1e9,
+                                                             rows_per_step=16))
+    h = jax.jit(make_simulator(ad_scene))(rho, path)
+    assert int(h.status) == NewtonStatus.CONVERGED and int(h.failed_step) == -1
+    assert not bool(h.refine_denied)
+    n = int(h.n_rows)
+    t = np.asarray(h.t)
+    assert 2 < n <= 32 and np.all(np.diff(t[:n]) > 0) and t[n - 1] == 2.0 and 1.0 in t[:n]
+    np.testing.assert_allclose(h.u, fine.u, atol=1e-8 * np.abs(fine.u).max())
+    np.testing.assert_allclose(h.strain_energy[n - 1], fine.strain_energy[-1], rtol=1e-9)
+    # Rows past n_rows repeat the last one, with no iterations (sums stay true); the
+    # iterations of the rejected attempts are counted in the rows that follow them.
+    np.testing.assert_array_equal(t[n:], 2.0)
+    r = np.asarray(h.reactions)
+    np.testing.assert_array_equal(r[n:], np.broadcast_to(r[n - 1], r[n:].shape))
+    assert np.all(np.asarray(h.iterations)[n:] == 0)
+    assert int(np.sum(h.iterations)) > 4 * n // 2
+
+
+def test_adaptive_steps_without_cuts_equal_uniform_steps_bit_for_bit():
+    """A walk that may not cut (no levels, or no rows to spare) takes the path's own steps: the
+    same states as the scan, bit for bit."""
+    mesh, scene, path = _stretch_scene(6, NewtonConfig(rtol=1e-10))
+    rho = jnp.ones(mesh.shape)
+    uniform = jax.jit(make_simulator(scene))(rho, path)
+    for levels, rows in ((0, 3), (3, 1)):
+        ad = dataclasses.replace(scene, adaptive=AdaptiveSteps(levels, 0.05, rows))
+        h = jax.jit(make_simulator(ad))(rho, path)
+        assert int(h.n_rows) == 6
+        for a, b in ((h.u, uniform.u), (h.reactions[:6], uniform.reactions),
+                     (h.strain_energy[:6], uniform.strain_energy), (h.t[:6], uniform.t)):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_adaptive_rtol_sweep_refines_a_curved_force_history():
+    """The force criterion: a tighter rtol cuts more substeps, and the pads' work (trapezoid
+    over the substeps) approaches the strain energy; with one row per step nothing can be cut
+    and the walk says so when it wanted to."""
+    mesh, scene, path = _stretch_scene(2, NewtonConfig(rtol=1e-10), stretch=(0.0, 12.0))
+    rho = jnp.ones(mesh.shape)
+    rows, errors = [], []
+    for rtol in (1.0, 0.1, 0.02, 0.005):
+        ad = dataclasses.replace(scene, adaptive=AdaptiveSteps(6, rtol, 64))
+        h = jax.jit(make_simulator(ad))(rho, path)
+        n = int(h.n_rows)
+        assert int(h.status) == NewtonStatus.CONVERGED and not bool(h.refine_denied)
+        rows.append(n)
+        errors.append(abs(float(h.pad_work[n - 1]) / float(h.strain_energy[n - 1]) - 1.0))
+    assert rows == sorted(rows) and rows[-1] > rows[0]
+    assert errors[-1] < errors[0] and errors[-1] < 1e-3
+    capped = dataclasses.replace(scene, adaptive=AdaptiveSteps(6, 0.005, 1))
+    h = jax.jit(make_simulator(capped))(rho, path)
+    assert int(h.n_rows) == 2 and bool(h.refine_denied)
+    assert int(h.status) == NewtonStatus.CONVERGED
+
+
+def test_adaptive_steps_validation():
+    mesh, scene, _ = _stretch_scene(2, NewtonConfig())
+    for bad in ({"levels": -1}, {"levels": 1.5}, {"rtol": 0.0}, {"rows_per_step": 0}):
+        with pytest.raises(ValueError, match="AdaptiveSteps"):
+            AdaptiveSteps(**bad)
+    with pytest.raises(ValueError, match="quasi-static"):
+        dataclasses.replace(scene, adaptive=AdaptiveSteps(), inertia=True,
+                            material=Material(density=1e-9))
+    with pytest.raises(ValueError, match="adaptive"):
+        dataclasses.replace(scene, adaptive=3)
