@@ -84,7 +84,8 @@ def test_start_check_catches_every_intersection(case):
     solid material, a sliver crossing the body between its nodes, a start displacement ``u0``
     that puts the body into a slab, a polygon edge lying on the body's boundary. Clear starts
     pass, also a polygon whose edges lie on the lines of the body's boundary segments but away
-    from them (collinear is not crossing)."""
+    from them (collinear is not crossing). Each overlap names a pair of the overlapping
+    obstacle."""
     mesh = StructuredMesh(8, 3, 8.0, 3.0)
     u0 = np.zeros(mesh.n_dofs)
     obstacle = {
@@ -103,12 +104,19 @@ def test_start_check_catches_every_intersection(case):
     }[case]
     if case == "displaced into slab":
         u0[1::2] = -1.0
-    layer = ContactLayer.create(mesh, ContactModel((obstacle,)), MAT)
-    _, _, ok, start = jax.jit(layer.init_data, static_argnums=2)(
-        jnp.ones(mesh.shape), jnp.asarray(u0), jnp.float64)
     clear = case.startswith("clear")
-    assert bool(ok) == clear, case
-    assert (float(start[3]) > 0) == clear
+    # Alone, and behind a wall that touches nothing (pair 0, as in the grasp scenes): an
+    # overlap names the obstacle's pair, never the wall's.
+    wall = Wall((0.0, 1.0), -3.0)
+    for obstacles in ((obstacle,), (wall, obstacle)):
+        layer = ContactLayer.create(mesh, ContactModel(obstacles), MAT)
+        _, _, ok, start = jax.jit(layer.init_data, static_argnums=2)(
+            jnp.ones(mesh.shape), jnp.asarray(u0), jnp.float64)
+        assert bool(ok) == clear, case
+        assert (float(start[3]) > 0) == clear
+        if not clear:
+            first = obstacles[0].n_pairs if len(obstacles) == 2 else 0
+            assert first <= int(start[2]) < first + obstacle.n_pairs, (case, int(start[2]))
 
 
 def test_pin_centred_on_an_unused_slot_stays_finite():

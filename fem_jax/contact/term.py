@@ -515,23 +515,27 @@ class ContactTerm:
         def one(ue_s, element, local):
             pa, pb = self._endpoints(ue_s, element, local)
             ends = self._in_frames(pa, pb, poses)
-            hit = [o.inside(qa) | o.inside(qb) | o.crosses(qa, qb) for o, qa, qb in ends]
+            # A hit counts for the pairs of the obstacle hit, not for the segment's other pairs
+            # (which would tie at distance 0 and name the first obstacle, the wall).
+            hit = [jnp.full(o.n_pairs, o.inside(qa) | o.inside(qb) | o.crosses(qa, qb))
+                   for o, qa, qb in ends]
             d = jnp.concatenate([o.distances(qa, qb) for o, qa, qb in ends])
-            return d, jnp.any(jnp.stack(hit))
+            return d, jnp.concatenate(hit)
 
         d, hit = jax.vmap(one)(ue, c["element"], c["local"])
         d = jnp.where(c["mask"][:, None], d, jnp.inf)
-        d = jnp.where((hit & c["mask"])[:, None], jnp.minimum(d, 0.0), d)
-        flat = jnp.argmin(d)
+        d = jnp.where(hit & c["mask"][:, None], jnp.minimum(d, 0.0), d)
+        # An obstacle embedded in the material (at rest): its closest pair is the one named.
+        embedded = jnp.concatenate([
+            jnp.full(o.n_pairs, jnp.any(self.solid_at(
+                np.asarray(o.probes, float).reshape(-1, 2), densities)))
+            for o in self.model.obstacles]) & jnp.all(u == 0)
+        named = jnp.where(jnp.any(embedded), jnp.where(embedded[None, :], d, jnp.inf), d)
+        flat = jnp.argmin(named)
         seg, pair = jnp.divmod(flat, d.shape[1])
-        dmin = d.reshape(-1)[flat]
-        embedded = jnp.any(self.solid_at(self._probes(), densities)) & jnp.all(u == 0)
-        dmin = jnp.where(embedded, jnp.minimum(dmin, 0.0), dmin)
+        dmin = jnp.min(d)
+        dmin = jnp.where(jnp.any(embedded), jnp.minimum(dmin, 0.0), dmin)
         return dmin > 0, seg.astype(jnp.int32), pair.astype(jnp.int32), dmin
-
-    def _probes(self):
-        return np.concatenate([np.asarray(o.probes, float).reshape(-1, 2)
-                               for o in self.model.obstacles])
 
     def solid_at(self, points, densities):
         """Whether each point lies in a solid element of the rest mesh (bool ``[n]``)."""
