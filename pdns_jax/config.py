@@ -139,6 +139,14 @@ class ScenarioConfig:
                                 "iteration, docs/contact.md)")
     close_steps: int = _field(10, lo=1, doc="load steps of the closure")
     pull_steps: int = _field(10, lo=1, doc="load steps of the pull")
+    step_levels: int = _field(0, lo=0, hi=12, doc="adaptive load stepping: a step is cut "
+                              "into 2^step_levels substeps at most where contact starts, "
+                              "slips or Newton fails (0: uniform steps)")
+    step_rtol: float = _field(0.05, lo=0.0, lo_open=True, doc="adaptive stepping: largest "
+                              "departure of reactions and contact force from their linear "
+                              "extrapolation over a substep, relative to their largest value")
+    step_rows: int = _field(4, lo=1, doc="adaptive stepping: substeps recorded per step at "
+                            "most (beyond them the steps are not cut)")
     duration: float = _field(1.0, lo=0.0, lo_open=True, doc="simulated time (s; inertia only)")
     newton_iters: int = _field(50, lo=1, doc="Newton iteration budget per solve")
 

@@ -264,3 +264,27 @@ def design_densities(nodes: jax.Array, alive: jax.Array, space, rasteriser: Rast
     ``nodes [n_max, 4]``, ``alive [n_max]``; returns ``[nely, nelx]``. Batch with ``jax.vmap``.
     """
     return densities(decode_graph(nodes, alive, space), rasteriser)
+
+
+def connected_material(rho: jax.Array, anchors: jax.Array, threshold: float) -> jax.Array:
+    """Densities with the material that is not connected to ``anchors`` set to 0.
+
+    ``rho [nely, nelx]``; ``anchors`` bool ``[nely, nelx]`` (elements the supports act on).
+    Material is ``rho > threshold`` (the simulator's void test); two material elements are
+    connected when they share a mesh node (8-neighbourhood), as they do in the FEM. An island
+    that clipping to the admissible region cut off would otherwise be simulated as a free body
+    held only by the void springs. Void elements keep their value (the simulator treats them as
+    0 already), so a connected design's densities come back unchanged. A flood fill
+    (``lax.while_loop`` of 3 x 3 dilations), so jittable and batched with ``vmap``.
+    """
+    material = rho > threshold
+    seed = material & anchors
+
+    def grow(state):
+        reached, _ = state
+        near = jax.lax.reduce_window(reached, False, jax.lax.bitwise_or, (3, 3), (1, 1), "SAME")
+        new = near & material
+        return new, jnp.any(new != reached)
+
+    reached, _ = jax.lax.while_loop(lambda s: s[1], grow, (seed, jnp.asarray(True)))
+    return jnp.where(material & ~reached, 0.0, rho)

@@ -111,7 +111,10 @@ def _histories_image(histories: dict, i: int, path: Path) -> None:
     fig, axes = plt.subplots(1, len(_HISTORY_FIELDS), figsize=(3.0 * len(_HISTORY_FIELDS), 2.4))
     for ax, field in zip(axes, _HISTORY_FIELDS, strict=True):
         for name in names:
-            ax.plot(np.asarray(histories[name][field][i]), marker=".", label=name)
+            y = np.asarray(histories[name][field][i])
+            t = (np.asarray(histories[name]["t"][i]) if "t" in histories[name]
+                 else np.arange(1, y.shape[0] + 1))  # runs written before adaptive stepping
+            ax.plot(t, y, marker=".", label=name)
         ax.set(xlabel="load step", title=field.replace("_", " "))
     axes[0].legend(fontsize=7)
     fig.tight_layout()

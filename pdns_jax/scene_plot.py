@@ -120,7 +120,8 @@ def draw_frame(ax, task, scenario, rho, hist, step: int, force_scale: float) -> 
     it after load step ``step``."""
     mesh = task.mesh
     n = mesh.n_dofs
-    u = np.asarray(hist.u_record[step])
+    row = int(np.searchsorted(np.asarray(hist.t), step + 1 - 1e-9))  # substeps: the step's end
+    u = np.asarray(hist.u_record[row])
     xy = mesh.coords + u[:n].reshape(-1, 2)
     solid = np.asarray(rho).ravel() > 0.05
     quads = xy[mesh.elements[solid]]
@@ -134,7 +135,7 @@ def draw_frame(ax, task, scenario, rho, hist, step: int, force_scale: float) -> 
         coords = scenario.obstacle.coords + u[n:].reshape(-1, 2)
     _draw_object(ax, scenario, coords)
     if hist.contact is not None and scenario.obstacle is not None:
-        f = np.asarray(hist.contact.force_normal[step] + hist.contact.force_tangential[step])
+        f = np.asarray(hist.contact.force_normal[row] + hist.contact.force_tangential[row])
         c = np.asarray(scenario.obstacle.centre)
         if np.linalg.norm(f) > 0:
             ax.annotate("", c + f * force_scale, c, arrowprops={"arrowstyle": "->", "lw": 1.5,
@@ -157,7 +158,7 @@ def grasp_frames(task, nodes, alive, scenarios=None, path=None, frames_per_phase
     """Frames of one design's simulations: a row per scenario, ``frames_per_phase`` frames of
     the closure and of the pull (the last step of each phase included); returns the figure."""
     _, rho = task.design(jnp.asarray(nodes), jnp.asarray(alive))
-    rho = np.asarray(rho)
+    rho = np.asarray(task.body(rho))  # the simulated body: islands cut off by clipping dropped
     scenarios = task.scenarios if scenarios is None else scenarios
     cols = 2 * frames_per_phase
     fig, axes = plt.subplots(len(scenarios), cols, figsize=(2.9 * cols, 1.9 * len(scenarios)),

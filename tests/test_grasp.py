@@ -139,6 +139,28 @@ def test_objectives_do_not_depend_on_batch_order(designs, evaluated):
     np.testing.assert_array_equal(again.extras["status"], ev.extras["status"][order])
 
 
+def test_islands_are_not_simulated_and_batch_size_changes_nothing(task, designs):
+    """The reference finger with an island (a block of material 2.6 mm from it, as clipping to
+    the admissible region leaves) has the reference finger's body and, simulated in a batch
+    of two, its objective and histories bit for bit; the reference finger alone (a batch of
+    one) gives them too."""
+    rho = jnp.asarray(task.design(designs.nodes[0], designs.alive[0])[1])
+    island = rho.at[19:21, 10:14].set(1.0)  # x 10-14 mm, y 1-3 mm
+    assert float(rho[17:23, 8:16].max()) == 0.0
+    np.testing.assert_array_equal(task.body(island), rho)
+    np.testing.assert_array_equal(task.body(rho), rho)  # the reference finger is connected
+    sim = jax.jit(lambda r: task.simulate(r, task.scenarios[0]))
+    pair = jax.tree_util.tree_map(np.asarray, sim(jnp.stack([rho, island])))
+    alone = jax.tree_util.tree_map(np.asarray, sim(rho[None]))
+    value, status, history = pair
+    assert np.all(status == 0) and value[0] < 0
+    for batch in (jax.tree_util.tree_map(lambda x: x[1:], pair), alone):
+        for a, b in zip(jax.tree_util.tree_leaves(batch),
+                        jax.tree_util.tree_leaves(jax.tree_util.tree_map(lambda x: x[:1], pair)),
+                        strict=True):
+            np.testing.assert_array_equal(a, b)
+
+
 def test_failed_simulation_gets_its_status_and_the_worst_treatment(task):
     """A Newton budget of 2 iterations cannot follow the closure: BUDGET_EXHAUSTED, finite
     objectives no better than holding nothing, infeasible."""
@@ -159,6 +181,10 @@ def test_failed_simulation_gets_its_status_and_the_worst_treatment(task):
      "admissible region"),
     ({"scenario": [{"name": "f1", "self_contact": True, "contact": False}]},
      "self-contact needs contact = true"),
+    ({"scenario": [{"name": "f1", "step_levels": 2, "inertia": True}]},
+     "scenario[0] (f1).step_levels: adaptive load stepping is quasi-static only"),
+    ({"scenario": [{"name": "f1", "step_levels": 13}]}, "scenario[0].step_levels: must be <="),
+    ({"scenario": [{"name": "f1", "step_rtol": 0.0}]}, "scenario[0].step_rtol: must be >"),
     ({"scenario": [{"name": "f1", "soft": True, "object_y": -10.0}]}, "symmetry plane"),
     ({"scenario": [{"name": "a"}, {"name": "a"}]}, "is used twice"),
     ({"scenario": [{"name": "f1", "colour": 1}]}, "scenario[0].colour: unknown key"),
@@ -255,13 +281,15 @@ delta_x = 16.0
 objective = "pull"
 close_steps = 2
 pull_steps = 2
+step_levels = 2
+step_rows = 2
 """
 
 
 def test_grasp_run_through_the_cli_writes_plots_and_resumes_bit_identically(tmp_path):
-    """Two generations through ``python -m pdns_jax.run``: results with per-scenario
-    histories of the front, checkpoints, plots with grasp frames; one generation, then a
-    resume, gives the same records bit for bit."""
+    """Two generations through ``python -m pdns_jax.run`` (f4 with adaptive steps): results
+    with per-scenario histories of the front, checkpoints, plots with grasp frames; one
+    generation, then a resume, gives the same records bit for bit."""
     from pdns_jax.checkpoint import Checkpointer
     from pdns_jax.config import load as config_load
     from pdns_jax.results import load
@@ -278,9 +306,13 @@ def test_grasp_run_through_the_cli_writes_plots_and_resumes_bit_identically(tmp_
     assert front["objectives"].shape == (n_front, 2) and n_front >= 1
     assert list(front["mesh"]["objective_names"]) == ["f1", "f4"]
     assert front["extras"]["status"].shape == (n_front, 2)
-    hist = front["extras"]["histories"]["f4"]
-    assert hist["pull_force"].shape == (n_front, 4)
-    assert hist["reactions"].shape == (n_front, 4, 2, 2)
+    hist = front["extras"]["histories"]["f4"]  # adaptive steps: 2 rows per step at most
+    assert hist["pull_force"].shape == (n_front, 8)
+    assert hist["reactions"].shape == (n_front, 8, 2, 2)
+    t = hist["t"]
+    assert np.all(np.diff(t, axis=1) >= 0) and np.all(t[:, -1] == 4.0)
+    assert np.all(np.isin([1.0, 2.0, 3.0, 4.0], t[0]))  # every step ends a row
+    np.testing.assert_array_equal(front["extras"]["histories"]["f1"]["t"][0], [1, 2, 3, 4])
     ckpt = Checkpointer(out / "checkpoints")
     assert ckpt.latest() == 2
     ckpt.close()
@@ -295,8 +327,9 @@ def test_grasp_run_through_the_cli_writes_plots_and_resumes_bit_identically(tmp_
     for ga, gb in zip(a["generations"], b["generations"], strict=True):
         for key in ("nodes", "alive", "objectives", "constraints", "fitness", "status"):
             np.testing.assert_array_equal(ga[key], gb[key])
-    np.testing.assert_array_equal(a["front"]["extras"]["histories"]["f1"]["pull_force"],
-                                  b["front"]["extras"]["histories"]["f1"]["pull_force"])
+    for name in ("f1", "f4"):
+        np.testing.assert_array_equal(a["front"]["extras"]["histories"][name]["pull_force"],
+                                      b["front"]["extras"]["histories"][name]["pull_force"])
 
 
 def test_polygon_object_pulls_like_the_disc_it_approximates():
@@ -326,3 +359,33 @@ def test_polygon_object_pulls_like_the_disc_it_approximates():
     a_disc, a_poly = ev.objectives[0]
     assert a_disc < -300
     assert a_poly == pytest.approx(a_disc, rel=0.02)
+
+
+def test_adaptive_steps_reach_the_fine_step_objective_on_the_reference_finger():
+    """The pin (f4, a pull force integral with a ride-over event): the reference finger's
+    objective with adaptive substeps on the coarse path equals that of 16x finer uniform steps
+    within 2 % (measured -0.292 against -0.292, 0.06 %), where the coarse uniform path is off
+    by more than 30 % (-0.089, 70 %); every step of the path ends a row."""
+    def f4_task(close, pull, **adaptive):
+        config = small_config()
+        config.scenario = [dataclasses.replace(config.scenario[3], close_steps=close,
+                                               pull_steps=pull, **adaptive)]
+        return make_task(config)
+
+    values = {}
+    for name, task_ in (("coarse", f4_task(3, 6)), ("fine", f4_task(48, 96)),
+                        ("adaptive", f4_task(3, 6, step_levels=4, step_rtol=0.05,
+                                             step_rows=8))):
+        rho = task_.design(*(x[0] for x in reference_finger(task_)))[1]
+        value, status, history = jax.jit(lambda r, t=task_: t.simulate(r[None],
+                                                                       t.scenarios[0]))(rho)
+        assert int(status[0]) == 0
+        values[name] = float(value[0])
+        if name == "adaptive":
+            t = np.asarray(history["t"][0])
+            assert np.all(np.isin(np.arange(1.0, 10.0), t)) and t[-1] == 9.0
+            assert 9 < np.count_nonzero(np.diff(t)) + 1 < 72
+    fine = values["fine"]
+    assert fine < -0.1
+    assert abs(values["adaptive"] / fine - 1) < 0.02, values
+    assert abs(values["coarse"] / fine - 1) > 0.3, values

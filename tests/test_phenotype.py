@@ -11,6 +11,7 @@ from pdns_jax.graph import Graph, decode_graph
 from pdns_jax.phenotype import (
     Rasteriser,
     beam_coverage,
+    connected_material,
     densities,
     design_densities,
     edge_overflow,
@@ -183,3 +184,33 @@ def test_bad_input_raises_value_error():
         StructuredMesh(0, 10)
     with pytest.raises(ValueError, match="region"):
         Rasteriser(MESH, region="not a polygon")
+
+
+@pytest.mark.parametrize("bridge", [0.0, 0.0099, 0.0101, 0.5])
+def test_connected_material_keeps_what_touches_the_anchors(bridge):
+    """Material (rho > threshold) linked to the anchors through shared nodes (diagonal
+    neighbours included) is kept as it is, other material is set to 0, void elements keep
+    their value. A bridge element swept
+    across the threshold joins the far block exactly when it is material."""
+    rho = np.zeros((7, 9))
+    rho[0, 0:3] = 1.0
+    rho[1, 3] = 0.3  # diagonal neighbour of (0, 2): shares a node
+    rho[2, 4] = bridge
+    rho[3:5, 5:8] = 0.8  # the far block, reached through the bridge only
+    rho[6, 0] = 0.7  # an island
+    anchors = np.zeros((7, 9), bool)
+    anchors[0, 0] = True
+    out = np.asarray(connected_material(jnp.asarray(rho), jnp.asarray(anchors), 0.01))
+    expected = rho.copy()
+    expected[6, 0] = 0.0
+    if bridge <= 0.01:
+        expected[3:5, 5:8] = 0.0
+    np.testing.assert_array_equal(out, expected)
+    # Batched, and nothing at all without an anchor in the material.
+    both = jax.vmap(connected_material, in_axes=(0, None, None))(
+        jnp.stack([jnp.asarray(rho), jnp.zeros((7, 9))]), jnp.asarray(anchors), 0.01)
+    np.testing.assert_array_equal(np.asarray(both[0]), expected)
+    np.testing.assert_array_equal(np.asarray(both[1]), 0.0)
+    faint = np.where(rho > 0, 0.005, 0.0)  # void everywhere: returned as it is
+    np.testing.assert_array_equal(
+        np.asarray(connected_material(jnp.asarray(faint), jnp.asarray(anchors), 0.01)), faint)

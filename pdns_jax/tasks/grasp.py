@@ -15,7 +15,8 @@ Objectives (minimised, more negative is better), with ``F_pull = -sum of the pad
 along x`` (N; positive when the object holds the finger back; exactly 0 in a step where no force
 acts on the object, where the reactions cancel up to the Newton tolerance) and ``A`` the contact
 area on the object (mm^2), integrated over the pull displacement ``s`` in [0, delta_x]
-(trapezoid rule over the pull steps, from the state at the end of closure)::
+(trapezoid rule over the rows the simulation records from the end of closure: the pull steps,
+or with adaptive stepping, ``step_levels > 0``, the substeps it took)::
 
     area:         -int A ds                              (mm^3)
     energy_pull:  w * max_t E_object(t) - int F_pull ds   (N mm; w = energy_weight)
@@ -31,6 +32,10 @@ objectives are 0 and their per-scenario status ``NOT_SIMULATED``, and the run's 
 fronts are the same as with every design simulated. A failed simulation (its status is kept per
 scenario) scores ``max(value of its history up to the failure, 0)``: finite, and never better
 than a finger that holds nothing.
+
+The simulated body is the material connected to the pads of F and S (:meth:`GraspTask.body`):
+islands that clipping to the admissible region cuts off are dropped, as the export drops them,
+while the volume constraint still counts them (material the design spends).
 
 Admissible region: ``D`` minus every scenario's object grown by ``clearance`` and minus the band
 of width ``clearance`` along the symmetry plane, rounded to the whole elements of the mesh that
@@ -53,16 +58,22 @@ from fem_jax.contact.soft import SoftDisc
 from fem_jax.materials import Material
 from fem_jax.mesh import StructuredMesh
 from fem_jax.newton import NewtonConfig, NewtonStatus
-from fem_jax.simulate import Scene, make_simulator, pad_dirichlet
+from fem_jax.simulate import AdaptiveSteps, Scene, make_simulator, pad_dirichlet
 from pdns_jax.descriptors import DEFAULT_DESCRIPTOR, DescriptorInput, check_names, descriptor
 from pdns_jax.genotype import DesignSpace, Population
 from pdns_jax.graph import decode_graph, reachable
 from pdns_jax.metrics import HypervolumeReference
-from pdns_jax.phenotype import Rasteriser, admissible_fraction, densities, rasterise
+from pdns_jax.phenotype import (
+    Rasteriser,
+    admissible_fraction,
+    connected_material,
+    densities,
+    rasterise,
+)
 from pdns_jax.tasks.base import Evaluation
 
 HISTORY_FIELDS = ("pull_force", "contact_force", "contact_area", "object_energy", "reactions",
-                  "min_distance", "iterations")
+                  "min_distance", "iterations", "t")
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -90,9 +101,11 @@ class Scenario:
     def n_steps(self) -> int:
         return self.path.shape[0]
 
-    def pull_displacement(self) -> np.ndarray:
-        """``[pull_steps + 1]`` pull stroke ``s`` from the end of closure (mm)."""
-        return -self.base[self.spec.close_steps - 1:, 0]
+    def pull_stroke(self, t):
+        """Pull stroke ``s`` (mm, from the end of closure) at places ``t`` on the path (in
+        steps, as ``History.t``)."""
+        spec = self.spec
+        return spec.delta_x * jnp.clip((t - spec.close_steps) / spec.pull_steps, 0.0, 1.0)
 
 
 def polygon_outline(spec) -> np.ndarray:
@@ -149,6 +162,9 @@ def _check_scenario(i, s, setup) -> None:
         raise ConfigError(f"{where}.soft: a soft object needs contact = true")
     if s.soft and s.inertia:
         raise ConfigError(f"{where}.inertia: inertia with a soft object is not supported")
+    if s.step_levels > 0 and s.inertia:
+        raise ConfigError(f"{where}.step_levels: adaptive load stepping is quasi-static only "
+                          "(inertia = false)")
     if s.self_contact and not s.contact:
         raise ConfigError(f"{where}.self_contact: self-contact needs contact = true")
 
@@ -201,8 +217,10 @@ def build_scenario(spec, setup, mesh: StructuredMesh, material: Material) -> Sce
             contact = ContactModel((wall, obstacle), dhat_rel=setup.dhat_rel,
                                    self_contact=spec.self_contact)
     newton = NewtonConfig(max_iters=spec.newton_iters, rtol=setup.newton_rtol)
+    adaptive = (AdaptiveSteps(spec.step_levels, spec.step_rtol, spec.step_rows)
+                if spec.step_levels > 0 else None)
     scene = Scene(mesh, dirichlet, pad_of_dof, 2, material, inertia=spec.inertia,
-                  dt=spec.duration / n, newton=newton, contact=contact)
+                  dt=spec.duration / n, newton=newton, contact=contact, adaptive=adaptive)
     return Scenario(spec.name, spec, scene, path, tr[:, 1, :].copy(), obstacle,
                     make_simulator(scene))
 
@@ -214,7 +232,7 @@ def _trapezoid(y, x):
 def scenario_outputs(scenario: Scenario, hist):
     """Objective (scalar) and history dict of one simulation (one design)."""
     spec = scenario.spec
-    n = scenario.n_steps
+    n = hist.t.shape[0]
     dtype = hist.reactions.dtype
     pull_force = -jnp.sum(hist.reactions[:, :, 0], axis=1)
     c = hist.contact
@@ -230,11 +248,10 @@ def scenario_outputs(scenario: Scenario, hist):
     loaded = jnp.any(force != 0, axis=-1)
     pull_force = jnp.where(loaded, pull_force, 0.0)
     energy = jnp.where(loaded, energy, 0.0)
-    s = jnp.asarray(scenario.pull_displacement(), dtype)
-    first = spec.close_steps - 1
-    pull_work = _trapezoid(pull_force[first:], s)
+    s = scenario.pull_stroke(hist.t)  # rows of the closure have s = 0: no part in the integrals
+    pull_work = _trapezoid(pull_force, s)
     if spec.objective == "area":
-        value = -_trapezoid(area[first:], s)
+        value = -_trapezoid(area, s)
     elif spec.objective == "energy_pull":
         value = spec.energy_weight * jnp.max(energy) - pull_work
     else:
@@ -244,7 +261,7 @@ def scenario_outputs(scenario: Scenario, hist):
     value = jnp.where(value == 0, 0.0, value)  # +0, not -0, for a finger that holds nothing
     history = {"pull_force": pull_force, "contact_force": force, "contact_area": area,
                "object_energy": energy, "reactions": hist.reactions, "min_distance": dist,
-               "iterations": hist.iterations}
+               "iterations": hist.iterations, "t": hist.t}
     return value, hist.status, history
 
 
@@ -291,15 +308,25 @@ class GraspTask:
         graph = decode_graph(nodes, alive, self.space)
         return graph, densities(graph, self.rasteriser)
 
+    def body(self, rho):
+        """The simulated body of densities ``rho [nely, nelx]``: the material connected to the
+        pads of F and S (islands that clipping cut off are dropped, as the export drops them;
+        the volume constraint still counts them)."""
+        scene = self.scenarios[0].scene
+        pad_nodes = np.flatnonzero(np.asarray(scene.pad_of_dof)[0::2] >= 0)
+        anchors = np.isin(self.mesh.elements, pad_nodes).any(axis=1).reshape(self.mesh.shape)
+        return connected_material(rho, jnp.asarray(anchors), scene.void.node_threshold)
+
     def simulate(self, rho, scenario: Scenario, skip=None):
         """Objective ``[B]``, status ``[B]`` and histories of ``scenario`` for densities
-        ``[B, nely, nelx]``; designs where ``skip`` (bool ``[B]``) is true are not simulated
-        (objective 0, zero histories, status ``NOT_SIMULATED``)."""
+        ``[B, nely, nelx]`` (their :meth:`body` is simulated); designs where ``skip`` (bool
+        ``[B]``) is true are not simulated (objective 0, zero histories, status
+        ``NOT_SIMULATED``)."""
         path = jnp.asarray(scenario.path, rho.dtype)
         skip = jnp.zeros(rho.shape[0], bool) if skip is None else skip
 
         def run(r):
-            return scenario_outputs(scenario, scenario.simulate(r, path))
+            return scenario_outputs(scenario, scenario.simulate(self.body(r), path))
 
         def not_run(r):
             shapes = jax.eval_shape(run, r)
