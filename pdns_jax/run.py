@@ -16,6 +16,7 @@ truncation). Errors in the input give one line on stderr and a non-zero exit.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import fcntl
 import json
 import signal
@@ -159,12 +160,13 @@ class Progress:
     says so; later lines count throughput and ETA from the end of that generation."""
 
     def __init__(self, total: int, enabled: bool, reference: HypervolumeReference,
-                 state: EngineState, stream=None):
+                 state: EngineState, stream=None, start: float | None = None):
         self.total, self.enabled, self.reference = total, enabled, reference
         self.stream = stream or sys.stderr
         self.tty = self.stream.isatty()
         self.every = 1 if self.tty else max(1, total // 20)
-        self.start = self.last_line = time.perf_counter()
+        self.last_line = time.perf_counter()
+        self.start = self.last_line if start is None else start  # elapsed counts the whole job
         self.mark = (self.start, int(state.n_evals), int(state.generation))
         self.first = True  # the next generation is the first since the start
 
@@ -199,6 +201,30 @@ class Progress:
     def close(self):
         if self.enabled and self.tty:
             self.stream.write("\n")
+
+
+class Stages:
+    """One line on stderr when a part of the job outside the generations starts (start-up and
+    compile, the initial population, the final front and plots) and one when it ends, with the
+    time it took and the job's elapsed time (the generations' lines count from the same
+    start)."""
+
+    def __init__(self, enabled: bool, stream=None):
+        self.enabled, self.stream = enabled, stream or sys.stderr
+        self.start = time.perf_counter()
+
+    @contextlib.contextmanager
+    def __call__(self, what: str):
+        t = time.perf_counter()
+        self._say(f"{what} ...")
+        yield
+        now = time.perf_counter()
+        self._say(f"{what}: done in {_clock(now - t)}  elapsed {_clock(now - self.start)}")
+
+    def _say(self, text: str) -> None:
+        if self.enabled:
+            self.stream.write(text + "\n")
+            self.stream.flush()
 
 
 # Exit codes of ``python -m pdns_jax.run`` (README): one per class of failure.
@@ -304,6 +330,7 @@ def run(config, out: Path, *, resume: bool = False, stop_after: int | None = Non
 
 
 def _locked_run(config, out, resume, stop_after, interrupt) -> Path:
+    stages = Stages(config.run.progress)
     changes = []
     if resume:
         changes = config_lib.resume_changes(config_lib.load(out / "config.toml"), config)
@@ -313,21 +340,23 @@ def _locked_run(config, out, resume, stop_after, interrupt) -> Path:
     checkpoints = Checkpointer(out / "checkpoints")
     engine, writer = build_engine(config, task), None
     try:
-        state, writer = _start(config, task, engine, out, resume, changes, checkpoints)
+        state, writer = _start(config, task, engine, out, resume, changes, checkpoints, stages)
         return _loop(config, task, engine, state, out, stop_after, interrupt, checkpoints,
-                     writer)
+                     writer, stages)
     finally:  # also on errors: an open manager leaves orbax's event loop behind
         checkpoints.close()
         if writer is not None:
             writer.close()
 
 
-def _start(config, task, engine, out, resume, changes, checkpoints):
+def _start(config, task, engine, out, resume, changes, checkpoints, stages):
     """The state to run from (the evaluated initial population or the latest checkpoint) and
     the open results file."""
     evaluate = evaluator(task)
     if not resume:
-        state = initial_state(config, task, engine, evaluate)
+        with stages(f"initial population: evaluating {config.algorithm.pop_size} designs "
+                    "(compile included)"):
+            state = jax.block_until_ready(initial_state(config, task, engine, evaluate))
         attrs = {"config": config.to_toml(), "version": pdns_jax.__version__, "task": task.name,
                  "n_objectives": task.n_objectives, **task.hv_reference.attrs(),
                  "config_changes": "[]"}
@@ -361,12 +390,13 @@ def _start(config, task, engine, out, resume, changes, checkpoints):
     return state, writer
 
 
-def _loop(config, task, engine, state, out, stop_after, interrupt, checkpoints, writer) -> Path:
+def _loop(config, task, engine, state, out, stop_after, interrupt, checkpoints, writer,
+          stages) -> Path:
     step = generation_fn(engine, evaluator(task))
     total = config.budget.generations if stop_after is None else min(stop_after,
                                                                      config.budget.generations)
     progress = Progress(config.budget.generations, config.run.progress, task.hv_reference,
-                        state)
+                        state, start=stages.start)
 
     logged = writer.last_generation  # the starting state is in the results already
 
@@ -392,12 +422,14 @@ def _loop(config, task, engine, state, out, stop_after, interrupt, checkpoints, 
               "continue with --resume", file=sys.stderr)
         raise KeyboardInterrupt
     if int(state.generation) >= config.budget.generations:
-        finish(task, state, writer, out)
+        finish(task, state, writer, out, stages)
     return out
 
 
-def finish(task, state: EngineState, writer: ResultsWriter, out: Path) -> None:
+def finish(task, state: EngineState, writer: ResultsWriter, out: Path,
+           stages: Stages | None = None) -> None:
     """Write the final front (with density fields and the task's extras) and the plots."""
+    stages = stages or Stages(False)
     front = np.nonzero(np.asarray(front_mask(state)))[0]
     rec = {k: v[front] for k, v in record(state).items()}
     pop = Population(jnp.asarray(rec["nodes"]), jnp.asarray(rec["alive"]))
@@ -407,7 +439,10 @@ def finish(task, state: EngineState, writer: ResultsWriter, out: Path) -> None:
                        objective_names=list(task.objective_names))
     from pdns_jax.plot import plot_run
 
-    plot_run(out)
+    frames = " (the best design per objective simulated again for its frames)" if (
+        task.name == "grasp") else ""
+    with stages(f"final front of {front.size} designs: plots{frames}"):
+        plot_run(out)
 
 
 def main(argv=None) -> int:

@@ -181,6 +181,22 @@ def test_resume_refuses_a_changed_search_setting(tmp_path):
     assert (out / "config.toml").read_text() == before
 
 
+def test_progress_shows_the_initial_population_and_the_final_plots(tmp_path, capsys):
+    """The parts of a job outside the generations are shown too: a line when the initial
+    population's evaluation (with the compile) starts and one when it ends, before the first
+    generation's line; the same for the final front's plots; elapsed time from the start."""
+    run(tiny_config("run.progress=true", "budget.generations=2"), tmp_path / "run")
+    err = capsys.readouterr().err.splitlines()
+    start = [line for line in err if line.startswith("initial population: evaluating 8")]
+    assert len(start) == 2 and start[0].endswith("...") and "done in" in start[1]
+    gens = [i for i, line in enumerate(err) if line.startswith("gen ")]
+    plots = [i for i, line in enumerate(err) if line.startswith("final front of ")]
+    assert err.index(start[1]) < gens[0] < gens[-1] < plots[0] < plots[1]
+    assert "done in" in err[plots[1]] and "elapsed" in err[plots[1]]
+    first_gen_elapsed = err[gens[0]].split("elapsed ")[1].split()[0]
+    assert first_gen_elapsed >= start[1].split("elapsed ")[1]  # counted from the job's start
+
+
 def test_resume_applies_records_and_prints_an_allowed_change(tmp_path, capsys):
     """A longer budget and a progress report on resume: applied, printed, stored in config.toml
     and in the results with the generation it took effect; progress lines (stderr is not a
@@ -192,6 +208,9 @@ def test_resume_applies_records_and_prints_an_allowed_change(tmp_path, capsys):
     capsys.readouterr()
     assert main(args) == 0
     err = capsys.readouterr().err.splitlines()
+    assert not any(line.startswith("initial population") for line in err)
+    plots = [line for line in err if line.startswith("final front of ")]
+    assert len(plots) == 2 and "done in" in plots[1] and "elapsed" in plots[1]
     assert "resume: budget.generations = 12 (was 10) from generation 5" in err
     assert "resume: run.progress = true (was false) from generation 5" in err
     lines = [line for line in err if line.startswith("gen ")]
