@@ -66,16 +66,20 @@ def make_designs(path, config, n_random, seed):
     print(f"saved {len(nodes)} designs (reference finger first) to {path}")
 
 
-def measure(args):
-    config = config_lib.load(args.config, args.set)
-    task = make_task(config)
-    saved = np.load(args.designs)
-    nodes, alive = saved["nodes"][: args.n], saved["alive"][: args.n]
+def simulated_densities(task, nodes, alive):
+    """``[B, nely, nelx]`` densities of saved designs as the task simulates them."""
     raster = jax.jit(jax.vmap(lambda n, a: task.design(n, a)[1]))
     rho = raster(jnp.asarray(nodes), jnp.asarray(alive))
-    out = {"machine": f"{platform.machine()} {os.cpu_count()} cores", "jax": jax.__version__,
-           "config": args.config, "set": args.set, "load_start": os.getloadavg()[0],
-           "scenarios": {}}
+    if hasattr(task, "body"):  # the simulated body (islands dropped) where the version has it
+        rho = jax.jit(jax.vmap(task.body))(rho)
+    return rho
+
+
+def time_scenarios(task, rho, repeats=1, label=""):
+    """Each design of ``rho`` simulated alone in each scenario (jitted once per scenario):
+    ``{scenario: {"compile": s, "designs": [{value, status, iterations, rows, time}]}}``,
+    times the median of ``repeats``."""
+    out = {}
     for sc in task.scenarios:
         f = jax.jit(lambda r, sc=sc: scenario_outputs(sc, sc.simulate(r, jnp.asarray(sc.path))))
         t = time.perf_counter()
@@ -84,17 +88,30 @@ def measure(args):
         rows = []
         for i in range(rho.shape[0]):
             times = []
-            for _ in range(args.repeats):
+            for _ in range(repeats):
                 t = time.perf_counter()
                 value, status, hist = jax.block_until_ready(f(rho[i]))
                 times.append(time.perf_counter() - t)
+            t_rows = np.asarray(hist.get("t", np.arange(len(hist["iterations"]))))
             rows.append({"value": float(value), "status": int(status),
                          "iterations": int(np.sum(hist["iterations"])),
+                         "rows": int(np.count_nonzero(np.diff(t_rows) > 0) + 1),
                          "time": float(np.median(times))})
         med = float(np.median([r["time"] for r in rows]))
-        out["scenarios"][sc.name] = {"compile": first - rows[0]["time"], "designs": rows}
-        print(f"{sc.name}: compile {first - rows[0]['time']:.1f} s, median {med:.3f} s per "
-              f"design, iterations {[r['iterations'] for r in rows]}", flush=True)
+        out[sc.name] = {"compile": first - rows[0]["time"], "designs": rows}
+        print(f"{label}{sc.name}: compile {first - rows[0]['time']:.1f} s, median {med:.3f} s "
+              f"per design, iterations {[r['iterations'] for r in rows]}", flush=True)
+    return out
+
+
+def measure(args):
+    config = config_lib.load(args.config, args.set)
+    task = make_task(config)
+    saved = np.load(args.designs)
+    rho = simulated_densities(task, saved["nodes"][: args.n], saved["alive"][: args.n])
+    out = {"machine": f"{platform.machine()} {os.cpu_count()} cores", "jax": jax.__version__,
+           "config": args.config, "set": args.set, "load_start": os.getloadavg()[0]}
+    out["scenarios"] = time_scenarios(task, rho, args.repeats)
     out["load_end"] = os.getloadavg()[0]
     with open(args.out, "w") as fh:
         json.dump(out, fh, indent=1)
