@@ -233,7 +233,8 @@ def test_adaptive_rtol_sweep_refines_a_curved_force_history():
 
 def test_adaptive_steps_validation():
     mesh, scene, _ = _stretch_scene(2, NewtonConfig())
-    for bad in ({"levels": -1}, {"levels": 1.5}, {"rtol": 0.0}, {"rows_per_step": 0}):
+    for bad in ({"levels": -1}, {"levels": 1.5}, {"rtol": 0.0}, {"rows_per_step": 0},
+                {"cut_iters": 0}):
         with pytest.raises(ValueError, match="AdaptiveSteps"):
             AdaptiveSteps(**bad)
     with pytest.raises(ValueError, match="quasi-static"):
