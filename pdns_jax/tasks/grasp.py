@@ -46,6 +46,7 @@ on the staircase boundary); so every design starts intersection-free in every sc
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import jax
@@ -308,14 +309,18 @@ class GraspTask:
         graph = decode_graph(nodes, alive, self.space)
         return graph, densities(graph, self.rasteriser)
 
+    @functools.cached_property
+    def pad_elements(self) -> np.ndarray:
+        """bool ``[nely, nelx]``: the elements with a node in the pads of F or S."""
+        pad_nodes = np.flatnonzero(np.asarray(self.scenarios[0].scene.pad_of_dof)[0::2] >= 0)
+        return np.isin(self.mesh.elements, pad_nodes).any(axis=1).reshape(self.mesh.shape)
+
     def body(self, rho):
         """The simulated body of densities ``rho [nely, nelx]``: the material connected to the
         pads of F and S (islands that clipping cut off are dropped, as the export drops them;
         the volume constraint still counts them)."""
-        scene = self.scenarios[0].scene
-        pad_nodes = np.flatnonzero(np.asarray(scene.pad_of_dof)[0::2] >= 0)
-        anchors = np.isin(self.mesh.elements, pad_nodes).any(axis=1).reshape(self.mesh.shape)
-        return connected_material(rho, jnp.asarray(anchors), scene.void.node_threshold)
+        return connected_material(rho, jnp.asarray(self.pad_elements),
+                                  self.scenarios[0].scene.void.node_threshold)
 
     def simulate(self, rho, scenario: Scenario, skip=None):
         """Objective ``[B]``, status ``[B]`` and histories of ``scenario`` for densities
