@@ -104,6 +104,10 @@ class GraspConfig:
                              doc="barrier reach relative to the element size")
     soft_radial: int = _field(16, lo=2, doc="soft objects: elements across the radius")
     newton_rtol: float = _field(1e-8, lo=0.0, lo_open=True, doc="Newton relative tolerance")
+    friction_iterations: int = _field(3, lo=1, doc="friction: solves per load step at most, "
+                                      "the lagged normal forces and tangents refreshed between")
+    friction_rtol: float = _field(1e-3, lo=0.0, doc="friction: relative change of the lagged "
+                                  "normal forces that ends a step's solves")
     keep_out: list = _field([], points=3, doc="extra discs [[x, y, diameter], ...] (mm) that "
                             "the admissible region excludes (grown by clearance), e.g. the "
                             "objects of scenarios a run does not simulate, so that runs on "

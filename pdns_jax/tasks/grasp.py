@@ -207,16 +207,18 @@ def build_scenario(spec, setup, mesh: StructuredMesh, material: Material) -> Sce
         mu = spec.mu if spec.friction else 0.0
         centre, radius = (spec.object_x, spec.object_y), 0.5 * spec.diameter
         wall = Wall((0.0, 1.0), setup.y0)  # the mirror finger's plane: frictionless
+        lagging = dict(friction_iterations=setup.friction_iterations,
+                       friction_rtol=setup.friction_rtol)
         if spec.soft:
             obj = Material(E=spec.object_E, nu=spec.object_nu, thickness=material.thickness)
             obstacle = SoftDisc(centre, radius, obj, n_radial=setup.soft_radial, mu=mu)
             contact = ContactModel((wall,), dhat_rel=setup.dhat_rel, soft=obstacle,
-                                   self_contact=spec.self_contact)
+                                   self_contact=spec.self_contact, **lagging)
         else:
             obstacle = (Polygon(polygon_outline(spec), mu=mu) if spec.object == "polygon"
                         else Disc(centre, radius, mu=mu))
             contact = ContactModel((wall, obstacle), dhat_rel=setup.dhat_rel,
-                                   self_contact=spec.self_contact)
+                                   self_contact=spec.self_contact, **lagging)
     newton = NewtonConfig(max_iters=spec.newton_iters, rtol=setup.newton_rtol)
     adaptive = (AdaptiveSteps(spec.step_levels, spec.step_rtol, spec.step_rows)
                 if spec.step_levels > 0 else None)
