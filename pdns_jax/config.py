@@ -181,6 +181,8 @@ class RunConfig:
     log_every: int = _field(1, lo=1, doc="generations between HDF5 records")
     checkpoint_every: int = _field(10, lo=1, doc="generations between checkpoints")
     progress: bool = _field(True, doc="show a progress bar")
+    cpu_devices: int = _field(0, lo=0, doc="CPU devices the evaluation is split over (0: one "
+                              "per core); the objectives do not depend on it")
 
 
 @dataclasses.dataclass
@@ -332,7 +334,8 @@ def _check_cross(config: Config) -> None:
 
 # Settings a resume may change (the budget and the cadence of logs, checkpoints and progress);
 # every other setting defines the search and its state, and must stay as the run began.
-RESUMABLE = ("budget.generations", "run.log_every", "run.checkpoint_every", "run.progress")
+RESUMABLE = ("budget.generations", "run.log_every", "run.checkpoint_every", "run.progress",
+             "run.cpu_devices")
 
 
 def _flat(config: Config) -> dict[str, Any]:

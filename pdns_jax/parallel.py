@@ -1,19 +1,26 @@
 """Evaluation of a batch of designs sharded over devices along the batch axis.
 
-Inside ``jit``, the batch is padded to a multiple of the device count and constrained to a
-``NamedSharding`` over a one-axis device mesh (``"designs"``), so XLA partitions the batched
-evaluation across devices (GPUs, or CPU devices forced with
-``XLA_FLAGS=--xla_force_host_platform_device_count=N``). With ``jax.distributed.initialize()``
-called first on every host, ``jax.devices()`` spans all hosts and the same code shards over
-them. With one device this is the plain call.
+Inside ``jit``, the batch is padded to a multiple of the device count and split over a one-axis
+device mesh (``"designs"``) with ``jax.shard_map``: each device evaluates its own rows with the
+task's own batching (a ``lax.map`` of one design at a time on a CPU, ``vmap`` on an
+accelerator), so a design's arithmetic is the same on any number of devices. On a CPU the
+devices are host devices, one per core by default (:func:`use_cpu_devices`, the run's
+``run.cpu_devices``). With ``jax.distributed.initialize()`` called first on every host,
+``jax.devices()`` spans all hosts and the same code shards over them. With one device this is
+the plain call.
 """
 
 from __future__ import annotations
 
+import os
+import re
+
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.sharding import Mesh, NamedSharding, PartitionSpec
+from jax.sharding import Mesh, PartitionSpec
+
+__all__ = ["design_mesh", "shard_batch", "use_cpu_devices"]
 
 
 def design_mesh() -> Mesh:
@@ -23,19 +30,51 @@ def design_mesh() -> Mesh:
 
 def shard_batch(fn, batch):
     """``fn(batch)`` with the leading axis of every leaf of ``batch`` (and of the output)
-    sharded over all devices. Call inside ``jit``; ``fn`` must be batch-wise (row ``i`` of the
-    output depends on row ``i`` of the input only), so padding rows do not change the result."""
+    split over all devices, each device calling ``fn`` on its rows. Call inside ``jit``; ``fn``
+    must be batch-wise (row ``i`` of the output depends on row ``i`` of the input only), so
+    padding rows do not change the result."""
     n_dev = jax.device_count()
     if n_dev == 1:
         return fn(batch)
     size = jax.tree_util.tree_leaves(batch)[0].shape[0]
     padded = -(-size // n_dev) * n_dev
-    sharding = NamedSharding(design_mesh(), PartitionSpec("designs"))
 
     def pad(x):
-        extra = jnp.repeat(x[-1:], padded - size, axis=0)
-        return jax.lax.with_sharding_constraint(jnp.concatenate([x, extra]), sharding)
+        return jnp.concatenate([x, jnp.repeat(x[-1:], padded - size, axis=0)])
 
-    out = fn(jax.tree_util.tree_map(pad, batch))
-    out = jax.tree_util.tree_map(lambda y: jax.lax.with_sharding_constraint(y, sharding), out)
+    rows = PartitionSpec("designs")
+    # check_vma=False: the simulators' while loops carry values that start as constants
+    # (unvarying over the mesh) and become per-device; fn is batch-wise, so nothing crosses.
+    sharded = jax.shard_map(fn, mesh=design_mesh(), in_specs=rows, out_specs=rows,
+                            check_vma=False)
+    out = sharded(jax.tree_util.tree_map(pad, batch))
     return jax.tree_util.tree_map(lambda y: y[:size], out)
+
+
+_FORCED = re.compile(r"--xla_force_host_platform_device_count=(\d+)")
+
+
+def use_cpu_devices(n: int = 0) -> int:
+    """Ask for ``n`` CPU devices (``0``: one per core) before JAX starts its CPU client; returns
+    the count asked for, or the one already set (``XLA_FLAGS``' forced host device count, or a
+    client already started, which this cannot change).
+
+    Also sizes the CPU client's thread pool (``NPROC``, read when the client starts): each
+    device's computation holds a pool thread while the LAPACK solve of
+    :mod:`fem_jax.banded` runs as a host callback, and the callback's argument copies need a
+    free one, so with one device per core a pool of one thread per core deadlocks.
+    """
+    from jax._src import xla_bridge
+
+    if n < 0:
+        raise ValueError(f"cpu devices must be >= 0 (0: one per core), got {n}")
+    forced = _FORCED.search(os.environ.get("XLA_FLAGS", ""))
+    want = int(forced.group(1)) if forced else (n or os.cpu_count() or 1)
+    if xla_bridge.backends_are_initialized():
+        return jax.local_device_count("cpu") if jax.default_backend() == "cpu" else want
+    threads = max(os.cpu_count() or 1, want) + want
+    if int(os.environ.get("NPROC", "0") or 0) < threads:
+        os.environ["NPROC"] = str(threads)
+    if not forced:
+        jax.config.update("jax_num_cpu_devices", want)
+    return want

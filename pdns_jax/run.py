@@ -37,7 +37,7 @@ from pdns_jax.engine import PDNS, EngineState, front_mask
 from pdns_jax.genotype import Population, chain_population, random_population
 from pdns_jax.metrics import HypervolumeReference
 from pdns_jax.operators import GraphVariation, graph_variation
-from pdns_jax.parallel import shard_batch
+from pdns_jax.parallel import shard_batch, use_cpu_devices
 from pdns_jax.refine import gradient_refiner
 from pdns_jax.results import ResultsWriter, config_changes, load_attrs
 from pdns_jax.tasks import make_task
@@ -457,6 +457,7 @@ def main(argv=None) -> int:
     try:
         config = config_lib.load(args.config, args.set)
         out = Path(args.out or config.run.out)
+        use_cpu_devices(config.run.cpu_devices)
         print(config.to_toml())
         print(f"run folder: {out}  devices: {jax.device_count()} x {jax.devices()[0].platform}")
         run(config, out, resume=args.resume)

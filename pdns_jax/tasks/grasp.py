@@ -484,6 +484,6 @@ def make_grasp_task(config) -> GraspTask:
     except ValueError as err:
         raise ConfigError(f"scenario: {err}") from None
     features = check_names(config.descriptor.features or DEFAULT_DESCRIPTOR)
-    single_cpu = jax.default_backend() == "cpu" and jax.device_count() == 1
+    on_cpu = jax.default_backend() == "cpu"
     return GraspTask(scenarios, space, Rasteriser(mesh, region), t.volfrac, features,
-                     fem_batch=1 if single_cpu else None)
+                     fem_batch=1 if on_cpu else None)

@@ -184,8 +184,8 @@ def make_structural_task(config) -> StructuralTask:
         )
     space = DesignSpace.with_fixed_points(g.n_max, bounds, points, d_max=g.d_max, th_max=g.th_max)
     features = check_names(config.descriptor.features or DEFAULT_DESCRIPTOR)
-    # One FEM solve at a time is fastest on one CPU device (docs/benchmarks_linear.md); whole
-    # batches on accelerators and when the batch is sharded over several devices.
-    single_cpu = jax.default_backend() == "cpu" and jax.device_count() == 1
+    # One FEM solve at a time is fastest on a CPU device (docs/benchmarks_linear.md); whole
+    # batches on accelerators. Several CPU devices each take their own rows one at a time.
+    on_cpu = jax.default_backend() == "cpu"
     return StructuralTask(t.name, problem, space, Rasteriser(mesh), features, t.volume_objective,
-                          fem_batch=1 if single_cpu else None)
+                          fem_batch=1 if on_cpu else None)
