@@ -14,6 +14,7 @@ Usage::
         --config configs/grasp_small.toml --out new.json [--n 10]
     PYTHONPATH=/path/to/old/checkout python benchmarks/grasp_speed.py ... --out old.json
     python benchmarks/grasp_speed.py --compare old.json new.json
+    PYTHONPATH=. python benchmarks/grasp_speed.py --population --cpu-devices 2 ...  # a run's way
 
 Only the task API that every version has is used (``make_task``, ``reference_finger``,
 ``scenario_outputs``, ``Scenario.simulate``), so an older checkout runs the same script.
@@ -117,6 +118,44 @@ def measure(args):
         json.dump(out, fh, indent=1)
 
 
+def measure_population(args):
+    """The run's own evaluation (``pdns_jax.run.evaluator``: every scenario, the batch split
+    over the devices) of the saved designs as one population, ``--repeats`` times."""
+    if args.cpu_devices is not None:
+        from pdns_jax.parallel import use_cpu_devices
+
+        use_cpu_devices(args.cpu_devices)
+    from pdns_jax.genotype import Population
+    from pdns_jax.run import evaluator
+
+    config = config_lib.load(args.config, args.set)
+    task = make_task(config)
+    saved = np.load(args.designs)
+    pop = Population(jnp.asarray(saved["nodes"][: args.n]), jnp.asarray(saved["alive"][: args.n]))
+    evaluate = evaluator(task)
+    t = time.perf_counter()
+    jax.block_until_ready(evaluate(pop))
+    first = time.perf_counter() - t
+    times = []
+    for _ in range(args.repeats):
+        t = time.perf_counter()
+        ev = jax.block_until_ready(evaluate(pop))
+        times.append(time.perf_counter() - t)
+    n_sims = pop.nodes.shape[0] * len(task.scenarios)
+    out = {"machine": f"{platform.machine()} {os.cpu_count()} cores", "jax": jax.__version__,
+           "config": args.config, "set": args.set, "devices": jax.device_count(),
+           "designs": pop.nodes.shape[0], "scenarios": len(task.scenarios), "times": times,
+           "compile": first - float(np.median(times)),
+           "per_design_scenario": float(np.median(times)) / n_sims,
+           "objectives": np.asarray(ev.objectives).tolist(), "load": os.getloadavg()[0]}
+    print(f"{jax.device_count()} devices: {pop.nodes.shape[0]} designs x "
+          f"{len(task.scenarios)} scenarios in {np.median(times):.1f} s (median of "
+          f"{args.repeats}; compile {out['compile']:.0f} s): {out['per_design_scenario']:.3f} s "
+          f"per design-scenario", flush=True)
+    with open(args.out, "w") as fh:
+        json.dump(out, fh, indent=1)
+
+
 def compare(old_path, new_path):
     old, new = (json.load(open(p)) for p in (old_path, new_path))
     print(f"# {old_path} -> {new_path}; {new['machine']}, jax {new['jax']}; load "
@@ -149,9 +188,15 @@ def main():
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--out", default="grasp_speed.json")
     ap.add_argument("--compare", nargs=2, metavar=("OLD", "NEW"))
+    ap.add_argument("--population", action="store_true",
+                    help="time the run's evaluation of the designs as one population")
+    ap.add_argument("--cpu-devices", type=int, default=None,
+                    help="with --population: CPU devices to split it over (0: one per core)")
     args = ap.parse_args()
     if args.compare:
         compare(*args.compare)
+    elif args.population:
+        measure_population(args)
     elif args.make:
         make_designs(args.make, config_lib.load(args.config, args.set), args.random, args.seed)
     else:

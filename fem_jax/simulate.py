@@ -117,6 +117,10 @@ class Scene:
       contact: a :class:`~fem_jax.contact.ContactModel` (obstacles, barrier and friction
         options) or ``None`` for no contact at all.
       adaptive: :class:`AdaptiveSteps` or ``None`` (one solve per step of the path).
+      extrapolate: quasi-static only: start each step's Newton solve from the last step's
+        increment, scaled to this step's (where the controlled DOFs move along the same
+        direction and the extrapolated state is admissible: no inversion, no contact crossed),
+        instead of the tangent predictor from the last state.
     """
 
     mesh: StructuredMesh
@@ -134,6 +138,7 @@ class Scene:
     record_dofs: np.ndarray | None = None
     contact: ContactModel | None = None
     adaptive: AdaptiveSteps | None = None
+    extrapolate: bool = False
 
     def __post_init__(self):
         n = self.mesh.n_dofs
@@ -154,6 +159,8 @@ class Scene:
                              f"{type(self.adaptive).__name__}")
         if self.adaptive is not None and self.inertia:
             raise ValueError("Scene: adaptive load stepping is quasi-static only (inertia=False)")
+        if self.extrapolate and self.inertia:
+            raise ValueError("Scene: extrapolate is quasi-static only (inertia=False)")
         rec = np.zeros(0, np.int64) if self.record_dofs is None else np.asarray(self.record_dofs)
         soft = None if self.contact is None else getattr(self.contact, "soft", None)
         n_rec = n + (soft.mesh.n_dofs if soft is not None else 0)
@@ -436,28 +443,50 @@ def make_simulator(scene: Scene):
             kappa0 = contact.initial_kappa(g_full - contact.kappa_min * g_b, g_b, ~fixed)
             ccarry0 = (kappa0, jnp.asarray(jnp.inf, dtype))
         carry0 = (u0f, v0, a0, g0, jnp.zeros((), dtype), status0.astype(jnp.int32),
-                  jnp.where(alive0, -1, 0).astype(jnp.int32), jnp.asarray(0, jnp.int32), ccarry0)
+                  jnp.where(alive0, -1, 0).astype(jnp.int32), jnp.asarray(0, jnp.int32), ccarry0,
+                  jnp.zeros_like(u0f))
+        controlled = full(dirichlet, False)
+        if n3:
+            controlled = controlled.at[n1 + n2:].set(True)
 
-        def solve_step(data, u, target, force_scale, alive, budget):
-            """Newton for one load step (``budget`` iterations per solve at most); with
-            friction, repeated with refreshed lagged state. Returns the result, the data it
-            ended with and the number of solves."""
+        def first_guess(data, u, du, target):
+            """Where Newton starts a step: ``u + c du`` (``du`` the last step's increment, the
+            controlled DOFs at ``target``) when this step moves the controlled DOFs by ``c``
+            times the last step's move (``c > 0``) and that state is admissible, else ``u``."""
+            inc = jnp.where(controlled, target - u, 0.0)
+            last = jnp.where(controlled, du, 0.0)
+            ll = jnp.dot(last, last)
+            c = jnp.dot(inc, last) / jnp.where(ll > 0, ll, 1.0)
+            along = (ll > 0) & (c > 0) & (jnp.linalg.norm(inc - c * last)
+                                          <= 1e-6 * jnp.linalg.norm(inc))
+            step = jnp.where(fixed, jnp.where(controlled, inc, 0.0), c * du)
+            step = jnp.where(along, step, 0.0)
+            ok = along & (potential.max_step(u, step, data) >= 1.0)
+            ok = ok & jnp.isfinite(potential.energy(u + jnp.where(ok, step, 0.0), data))
+            return u + jnp.where(ok, step, 0.0)
+
+        def solve_step(data, u, target, force_scale, alive, budget, du):
+            """Newton for one load step from ``u`` (``budget`` iterations per solve at most);
+            with friction, repeated with refreshed lagged state. Returns the result, the data
+            it ended with and the number of solves."""
 
             def newton(data, u, target, force_scale, skip):
                 return newton_solve(potential, solver_mesh, solve, data, u, fixed, target,
                                     scene.newton, force_scale=force_scale, skip=skip,
                                     reaction_dofs=not_angle, max_iters=budget)
 
+            if contact is not None:
+                data = dict(data, contact=dict(data["contact"], u_ref=u))
+            start = first_guess(data, u, du, target) if scene.extrapolate else u
             if contact is None:
-                return newton(data, u, target, force_scale, ~alive), data, 1
-            data = dict(data, contact=dict(data["contact"], u_ref=u))
+                return newton(data, start, target, force_scale, ~alive), data, 1
             if not contact.frictional:
-                return newton(data, u, target, force_scale, ~alive), data, jnp.asarray(1)
+                return newton(data, start, target, force_scale, ~alive), data, jnp.asarray(1)
 
             def lag(state):
                 res, d_old, j, _ = state
                 d_new = contact.lagged(res.u, d_old)
-                r = newton(d_new, res.u, target, force_scale, ~alive)
+                r = newton(d_new, jnp.where(j == 0, start, res.u), target, force_scale, ~alive)
                 # A re-solve that fails keeps the converged solution it started from; the
                 # first solve (j = 0) is kept whatever its status.
                 kept = (r.status == NewtonStatus.CONVERGED) | (j == 0)
@@ -484,7 +513,7 @@ def make_simulator(scene: Scene):
             return res, data, n_solves
 
         def step(carry, xs):
-            u, v, a, g_prev, w_pad, status, failed, k, ccarry = carry
+            u, v, a, g_prev, w_pad, status, failed, k, ccarry, du = carry
             target, f, poses, budget = xs
             data = step_data(f)
             force_scale = jnp.linalg.norm(f) if scene.loads else jnp.zeros((), dtype)
@@ -499,7 +528,7 @@ def make_simulator(scene: Scene):
             if n3:
                 target = target.at[n1 + n2:].set(poses)
             alive = status == NewtonStatus.CONVERGED
-            res, data, n_solves = solve_step(data, u, target, force_scale, alive, budget)
+            res, data, n_solves = solve_step(data, u, target, force_scale, alive, budget, du)
             n_over = jnp.zeros((), jnp.int32)
             if contact is not None and contact.has_pair_capacity:
                 # Missing pair Hessians explain a failed solve too: report the capacity.
@@ -536,7 +565,8 @@ def make_simulator(scene: Scene):
                         jnp.where(alive, n_solves, 0), o["object_energy"], n_over,
                         o["self_pairs"], -grad[n1 + n2:].reshape(n3 // 3, 3))
             return (u_new, v_new, a_new, g, w_pad, step_status,
-                    jnp.where((failed < 0) & ~ok, k, failed), k + 1, ccarry), (out, cout)
+                    jnp.where((failed < 0) & ~ok, k, failed), k + 1, ccarry,
+                    jnp.where(ok, u_new - u, du)), (out, cout)
 
         loads = load_path if scene.loads else jnp.zeros((n_steps, 0), dtype)
         xs = (dirichlet_path, loads, pose_path)
@@ -552,7 +582,7 @@ def make_simulator(scene: Scene):
             t_last = t_rows[n_rows - 1]
             failed = jnp.where(carry[5] != NewtonStatus.CONVERGED,
                                jnp.ceil(t_last - _T_EPS) - 1, -1).astype(jnp.int32)
-        u, v, _, _, _, status, _, _, _ = carry
+        u, v, _, _, _, status, _, _, _, _ = carry
         chist = None
         if contact is not None:
             chist = ContactHistory(*cout, *cstart, u[n1: n1 + n2])

@@ -104,10 +104,8 @@ class GraspConfig:
                              doc="barrier reach relative to the element size")
     soft_radial: int = _field(16, lo=2, doc="soft objects: elements across the radius")
     newton_rtol: float = _field(1e-8, lo=0.0, lo_open=True, doc="Newton relative tolerance")
-    friction_iterations: int = _field(3, lo=1, doc="friction: solves per load step at most, "
-                                      "the lagged normal forces and tangents refreshed between")
-    friction_rtol: float = _field(1e-3, lo=0.0, doc="friction: relative change of the lagged "
-                                  "normal forces that ends a step's solves")
+    extrapolate: bool = _field(True, doc="start each load step's Newton solve from the last "
+                               "step's increment (false: the tangent predictor)")
     keep_out: list = _field([], points=3, doc="extra discs [[x, y, diameter], ...] (mm) that "
                             "the admissible region excludes (grown by clearance), e.g. the "
                             "objects of scenarios a run does not simulate, so that runs on "
@@ -153,6 +151,11 @@ class ScenarioConfig:
                             "most (beyond them the steps are not cut)")
     duration: float = _field(1.0, lo=0.0, lo_open=True, doc="simulated time (s; inertia only)")
     newton_iters: int = _field(50, lo=1, doc="Newton iteration budget per solve")
+    friction_iterations: int = _field(3, lo=1, doc="friction: solves per load step at most, "
+                                      "the lagged normal forces and tangents refreshed between "
+                                      "(1: lagged from the last step)")
+    friction_rtol: float = _field(1e-3, lo=0.0, doc="friction: relative change of the lagged "
+                                  "normal forces that ends a step's solves")
 
 
 def default_scenarios() -> list[ScenarioConfig]:

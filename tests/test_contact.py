@@ -10,7 +10,7 @@ from fem_jax.contact.layer import ContactLayer
 from fem_jax.contact.soft import SoftDisc
 from fem_jax.materials import Material
 from fem_jax.mesh import StructuredMesh
-from fem_jax.newton import NewtonStatus
+from fem_jax.newton import NewtonConfig, NewtonStatus
 from fem_jax.simulate import Scene, make_simulator, pad_dirichlet
 
 MAT = Material(E=1.5, nu=0.45, thickness=1.0)
@@ -175,6 +175,43 @@ def test_friction_block_sticks_then_slides_at_mu_n():
     force = np.asarray(c.force_normal + c.force_tangential)
     np.testing.assert_allclose(np.asarray(h.reactions[:, 0]), force, rtol=1e-6,
                                atol=1e-6 * fn.max())
+
+
+def test_extrapolated_start_gives_the_predictor_states_in_fewer_iterations():
+    """The friction block pressed (4 steps), then dragged (8 steps), and a disc pressed into a
+    block: each step started from the last step's increment reaches the states of the tangent
+    predictor to Newton's tolerance, in fewer iterations; at the turn from pressing to
+    dragging (a new direction) it falls back to the predictor; nothing interpenetrates."""
+    mesh = StructuredMesh(10, 3, 10.0, 3.0, y0=0.05)
+    wall = Wall((0.0, 1.0), 0.0, mu=0.5, is_object=True)
+    drag = (mesh, ContactModel((wall,)), *_press(mesh, 12, 0.15, dx=1.0, n_press=4))
+    block = StructuredMesh(16, 10, 8.0, 5.0)  # the Hertz half block, lifted into a rough disc
+    bottom, left = block.edge_nodes("bottom"), block.edge_nodes("left")
+    held = np.zeros(block.n_dofs, bool)
+    held[2 * bottom] = held[2 * bottom + 1] = held[2 * left] = True
+    lift_pad = np.full(block.n_dofs, -1, np.int32)
+    lift_pad[2 * bottom] = lift_pad[2 * bottom + 1] = 0
+    lift = np.zeros((6, block.n_dofs))
+    lift[:, 2 * bottom + 1] = np.linspace(0, 0.06, 7)[1:, None]
+    disc = Disc((0.0, 5.0 + 20.0 + 0.025), 20.0, mu=0.3)
+    press = (block, ContactModel((disc,)), held, lift_pad, lift)
+    for mesh, model, dirichlet, pad, path in (drag, press):
+        runs = []
+        for extrapolate in (False, True):
+            scene = Scene(mesh, dirichlet, pad, 1, MAT, contact=model,
+                          newton=NewtonConfig(rtol=1e-9), extrapolate=extrapolate)
+            h = jax.jit(make_simulator(scene))(jnp.ones(mesh.shape), jnp.asarray(path))
+            assert int(h.status) == NewtonStatus.CONVERGED
+            assert np.all(np.asarray(h.contact.min_distance) > 0)
+            runs.append(h)
+        plain, fast = runs
+        scale = np.abs(np.asarray(plain.reactions)).max()
+        np.testing.assert_allclose(fast.reactions, plain.reactions, atol=1e-6 * scale)
+        np.testing.assert_allclose(fast.u, plain.u, atol=1e-6 * np.abs(plain.u).max())
+        its_plain, its_fast = np.asarray(plain.iterations), np.asarray(fast.iterations)
+        assert its_fast.sum() < its_plain.sum()
+    # the drag's first step changes direction: no increment to extrapolate along
+    assert its_fast[0] == its_plain[0]
 
 
 def _hertz(h, R=20.0, W=8.0, H=5.0, delta=0.06, n=4):

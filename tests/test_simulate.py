@@ -163,7 +163,8 @@ def _stretch_scene(n_steps, newton, adaptive=None, stretch=(-3.0, 8.0)):
     return mesh, scene, path
 
 
-def test_adaptive_steps_cut_where_newton_fails_and_reach_the_fine_solution():
+@pytest.mark.parametrize("extrapolate", [False, True])
+def test_adaptive_steps_cut_where_newton_fails_and_reach_the_fine_solution(extrapolate):
     """A 50 % stretch in 2 steps with a 4-iteration Newton budget: uniform steps fail, adaptive
     substeps (cut where Newton fails) reach the end state of 32 uniform steps (the elastic
     end state does not depend on the path)."""
@@ -177,6 +178,7 @@ def test_adaptive_steps_cut_where_newton_fails_and_reach_the_fine_solution():
     assert int(fine.status) == NewtonStatus.CONVERGED
     _, ad_scene, _ = _stretch_scene(2, tight, AdaptiveSteps(levels=5, rtol=1e9,
                                                              rows_per_step=16))
+    ad_scene = dataclasses.replace(ad_scene, extrapolate=extrapolate)
     h = jax.jit(make_simulator(ad_scene))(rho, path)
     assert int(h.status) == NewtonStatus.CONVERGED and int(h.failed_step) == -1
     assert not bool(h.refine_denied)
@@ -242,3 +244,6 @@ def test_adaptive_steps_validation():
                             material=Material(density=1e-9))
     with pytest.raises(ValueError, match="adaptive"):
         dataclasses.replace(scene, adaptive=3)
+    with pytest.raises(ValueError, match="extrapolate is quasi-static"):
+        dataclasses.replace(scene, extrapolate=True, inertia=True,
+                            material=Material(density=1e-9))

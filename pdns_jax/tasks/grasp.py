@@ -207,8 +207,8 @@ def build_scenario(spec, setup, mesh: StructuredMesh, material: Material) -> Sce
         mu = spec.mu if spec.friction else 0.0
         centre, radius = (spec.object_x, spec.object_y), 0.5 * spec.diameter
         wall = Wall((0.0, 1.0), setup.y0)  # the mirror finger's plane: frictionless
-        lagging = dict(friction_iterations=setup.friction_iterations,
-                       friction_rtol=setup.friction_rtol)
+        lagging = dict(friction_iterations=spec.friction_iterations,
+                       friction_rtol=spec.friction_rtol)
         if spec.soft:
             obj = Material(E=spec.object_E, nu=spec.object_nu, thickness=material.thickness)
             obstacle = SoftDisc(centre, radius, obj, n_radial=setup.soft_radial, mu=mu)
@@ -223,7 +223,8 @@ def build_scenario(spec, setup, mesh: StructuredMesh, material: Material) -> Sce
     adaptive = (AdaptiveSteps(spec.step_levels, spec.step_rtol, spec.step_rows)
                 if spec.step_levels > 0 else None)
     scene = Scene(mesh, dirichlet, pad_of_dof, 2, material, inertia=spec.inertia,
-                  dt=spec.duration / n, newton=newton, contact=contact, adaptive=adaptive)
+                  dt=spec.duration / n, newton=newton, contact=contact, adaptive=adaptive,
+                  extrapolate=setup.extrapolate and not spec.inertia)
     return Scenario(spec.name, spec, scene, path, tr[:, 1, :].copy(), obstacle,
                     make_simulator(scene))
 
