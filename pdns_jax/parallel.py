@@ -28,27 +28,44 @@ def design_mesh() -> Mesh:
     return Mesh(np.asarray(jax.devices()), ("designs",))
 
 
-def shard_batch(fn, batch):
+def shard_batch(fn, batch, cost=None):
     """``fn(batch)`` with the leading axis of every leaf of ``batch`` (and of the output)
     split over all devices, each device calling ``fn`` on its rows. Call inside ``jit``; ``fn``
     must be batch-wise (row ``i`` of the output depends on row ``i`` of the input only), so
-    padding rows do not change the result."""
+    padding and reordering rows do not change the result.
+
+    ``cost`` (optional, ``[B]``): each row's expected cost. The rows are then dealt to the
+    devices in decreasing cost (the most expensive to device 0, the next to device 1, ...),
+    so each device gets a like share of the work instead of a contiguous block (a device
+    that holds the few designs that touch an object otherwise runs long after the others).
+    """
     n_dev = jax.device_count()
     if n_dev == 1:
         return fn(batch)
     size = jax.tree_util.tree_leaves(batch)[0].shape[0]
-    padded = -(-size // n_dev) * n_dev
-
-    def pad(x):
-        return jnp.concatenate([x, jnp.repeat(x[-1:], padded - size, axis=0)])
-
-    rows = PartitionSpec("designs")
+    per = -(-size // n_dev)
+    padded = per * n_dev
+    rows = jnp.minimum(jnp.arange(padded), size - 1)  # padding repeats the last row
+    if cost is not None:
+        key = jnp.concatenate([-jnp.asarray(cost, jnp.float32), jnp.full(padded - size, jnp.inf)])
+        ranked = jnp.argsort(key, stable=True)  # expensive first, padding last
+        k = jnp.arange(padded)
+        rows = jnp.zeros(padded, jnp.int32).at[(k % n_dev) * per + k // n_dev].set(
+            jnp.minimum(ranked, size - 1).astype(jnp.int32))
+        # a padding row stands for the last row: it is dealt last and its output dropped
+        real = jnp.zeros(padded, bool).at[(k % n_dev) * per + k // n_dev].set(ranked < size)
+    spec = PartitionSpec("designs")
     # check_vma=False: the simulators' while loops carry values that start as constants
     # (unvarying over the mesh) and become per-device; fn is batch-wise, so nothing crosses.
-    sharded = jax.shard_map(fn, mesh=design_mesh(), in_specs=rows, out_specs=rows,
+    sharded = jax.shard_map(fn, mesh=design_mesh(), in_specs=spec, out_specs=spec,
                             check_vma=False)
-    out = sharded(jax.tree_util.tree_map(pad, batch))
-    return jax.tree_util.tree_map(lambda y: y[:size], out)
+    out = sharded(jax.tree_util.tree_map(lambda x: x[rows], batch))
+    if cost is None:
+        return jax.tree_util.tree_map(lambda y: y[:size], out)
+    # row i of the batch sits at the layout position where rows == i and the row is real
+    where = jnp.zeros(size, jnp.int32).at[jnp.where(real, rows, size)].set(
+        jnp.arange(padded, dtype=jnp.int32), mode="drop")
+    return jax.tree_util.tree_map(lambda y: y[where], out)
 
 
 _FORCED = re.compile(r"--xla_force_host_platform_device_count=(\d+)")

@@ -79,9 +79,12 @@ def evaluator(task):
     """Jitted batched evaluation ``population -> Evaluation``, sharded over the local devices
     along the population axis. It is compiled on its own (once per batch size and task), so
     the initial population, every generation and a resume in the same process share one
-    compiled simulation."""
+    compiled simulation. A task with an ``evaluation_cost`` has its designs dealt to the
+    devices by that cost (:func:`~pdns_jax.parallel.shard_batch`)."""
     if task not in _EVALUATORS:
-        _EVALUATORS[task] = jax.jit(lambda population: shard_batch(task.evaluate, population))
+        cost = getattr(task, "evaluation_cost", None)
+        _EVALUATORS[task] = jax.jit(lambda population: shard_batch(
+            task.evaluate, population, None if cost is None else cost(population)))
     return _EVALUATORS[task]
 
 

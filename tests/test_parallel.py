@@ -42,9 +42,20 @@ SCRIPT = textwrap.dedent("""
                            for a, b in zip(pop, ref)))
     one = jax.jit(task.evaluate)(designs)
     two = jax.jit(lambda p: shard_batch(task.evaluate, p))(designs)
-    for a, b in ((one.objectives, two.objectives), (one.constraints, two.constraints),
-                 (one.extras["status"], two.extras["status"])):
-        assert np.array_equal(np.asarray(a), np.asarray(b)), (a, b)
+    dealt = jax.jit(lambda p: shard_batch(task.evaluate, p, task.evaluation_cost(p)))(designs)
+    cost = np.asarray(task.evaluation_cost(designs))
+    assert cost[2] > 0 and cost[2] == cost[5]
+    for run in (two, dealt):
+        for a, b in ((one.objectives, run.objectives), (one.constraints, run.constraints),
+                     (one.extras["status"], run.extras["status"]),
+                     (one.extras["histories"]["f1"]["t"], run.extras["histories"]["f1"]["t"])):
+            assert np.array_equal(np.asarray(a), np.asarray(b)), (a, b)
+    # dealing by cost is a permutation and its inverse, whatever the costs and the padding
+    for size in (1, 2, 5, 8):
+        x = jnp.arange(size * 3.0).reshape(size, 3)
+        for c in (jnp.zeros(size), jnp.arange(size) % 3, -jnp.arange(size)):
+            y = jax.jit(lambda x, c: shard_batch(lambda b: b * 2 + 1, x, c))(x, c)
+            assert np.array_equal(np.asarray(y), np.asarray(x * 2 + 1)), (size, c)
     obj = np.asarray(one.objectives)
     assert obj[2, 0] < 0 and obj[2, 0] == obj[5, 0], obj  # the finger holds the disc
     print("ok", obj[:, 0].tolist())

@@ -352,6 +352,21 @@ class GraspTask:
             return jax.lax.map(one, (rho, skip))
         return jax.lax.map(one, (rho, skip), batch_size=self.fem_batch)
 
+    def evaluation_cost(self, population: Population) -> jax.Array:
+        """Expected relative cost of each design's evaluation ``[B]``, for sharing a batch out
+        over devices: 0 for a design that is not simulated (unlinked or over the volume limit),
+        else its volume fraction (more material, more contact and more free DOFs)."""
+        def one(nodes, alive):
+            graph = decode_graph(nodes, alive, self.space)
+            rho = densities(graph, self.rasteriser)
+            linked = reachable(graph.adjacency, jnp.arange(self.space.n_max) == 0)[
+                : self.space.n_fixed].all()
+            volume = rho.mean()
+            simulated = (linked & (volume <= self.volume_limit)) | ~self.skip_infeasible
+            return jnp.where(simulated, volume, 0.0)
+
+        return jax.vmap(one)(population.nodes, population.alive)
+
     def evaluate(self, population: Population) -> Evaluation:
         """Batched evaluation of ``population`` (``nodes [B, n_max, 4]``); jittable.
 
