@@ -130,7 +130,17 @@ class Checkpointer:
             raise CheckpointError(f"no checkpoint {generation} in {self.directory} (have {steps})")
         self._verify(generation)
         self._check_shapes(generation, template)
-        abstract = jax.tree_util.tree_map(ocp.utils.to_shape_dtype_struct, template)
+        # Restored onto this process's first device whatever the devices it was saved from:
+        # a run may resume with another device count (run.cpu_devices).
+        device = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
+
+        def abstract_leaf(x):
+            s = ocp.utils.to_shape_dtype_struct(x)
+            if isinstance(s, jax.ShapeDtypeStruct):
+                return jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=device)
+            return s
+
+        abstract = jax.tree_util.tree_map(abstract_leaf, template)
         try:
             return self._manager.restore(generation, args=ocp.args.StandardRestore(abstract))
         except Exception as err:  # orbax raises many types for damaged files

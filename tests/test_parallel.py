@@ -22,6 +22,7 @@ SCRIPT = textwrap.dedent("""
     import dataclasses
     import numpy as np
     import jax.numpy as jnp
+    from fem_jax.newton import NewtonStatus
     from pdns_jax import config as config_lib
     from pdns_jax.genotype import Population, random_population
     from pdns_jax.tasks import make_task
@@ -44,7 +45,8 @@ SCRIPT = textwrap.dedent("""
     two = jax.jit(lambda p: shard_batch(task.evaluate, p))(designs)
     dealt = jax.jit(lambda p: shard_batch(task.evaluate, p, task.evaluation_cost(p)))(designs)
     cost = np.asarray(task.evaluation_cost(designs))
-    assert cost[2] > 0 and cost[2] == cost[5]
+    skipped = (np.asarray(one.extras["status"]) == NewtonStatus.NOT_SIMULATED).all(1)
+    assert np.array_equal(cost == 0, skipped) and skipped.any() and cost[2] == cost[5] > 0
     for run in (two, dealt):
         for a, b in ((one.objectives, run.objectives), (one.constraints, run.constraints),
                      (one.extras["status"], run.extras["status"]),

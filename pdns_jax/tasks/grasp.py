@@ -362,8 +362,8 @@ class GraspTask:
             linked = reachable(graph.adjacency, jnp.arange(self.space.n_max) == 0)[
                 : self.space.n_fixed].all()
             volume = rho.mean()
-            simulated = (linked & (volume <= self.volume_limit)) | ~self.skip_infeasible
-            return jnp.where(simulated, volume, 0.0)
+            feasible = linked & (volume <= self.volume_limit)
+            return jnp.where(feasible | (not self.skip_infeasible), volume, 0.0)
 
         return jax.vmap(one)(population.nodes, population.alive)
 
