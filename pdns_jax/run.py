@@ -29,6 +29,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import NamedSharding, PartitionSpec
 
 import pdns_jax
 from pdns_jax import config as config_lib
@@ -37,7 +38,7 @@ from pdns_jax.engine import PDNS, EngineState, front_mask
 from pdns_jax.genotype import Population, chain_population, random_population
 from pdns_jax.metrics import HypervolumeReference
 from pdns_jax.operators import GraphVariation, graph_variation
-from pdns_jax.parallel import shard_batch, use_cpu_devices
+from pdns_jax.parallel import design_mesh, shard_batch, use_cpu_devices
 from pdns_jax.refine import gradient_refiner
 from pdns_jax.results import ResultsWriter, config_changes, load_attrs
 from pdns_jax.tasks import make_task
@@ -83,8 +84,13 @@ def evaluator(task):
     devices by that cost (:func:`~pdns_jax.parallel.shard_batch`)."""
     if task not in _EVALUATORS:
         cost = getattr(task, "evaluation_cost", None)
-        _EVALUATORS[task] = jax.jit(lambda population: shard_batch(
+        compiled = jax.jit(lambda population: shard_batch(
             task.evaluate, population, None if cost is None else cost(population)))
+        # Every call sees its input on all devices alike: the initial population comes from
+        # the host, the offspring from the last generation's sharded outputs, and an input
+        # placed otherwise would compile the whole evaluation a second time.
+        everywhere = NamedSharding(design_mesh(), PartitionSpec())
+        _EVALUATORS[task] = lambda population: compiled(jax.device_put(population, everywhere))
     return _EVALUATORS[task]
 
 
