@@ -19,6 +19,9 @@ from pathlib import Path
 import jax
 import orbax.checkpoint as ocp
 from etils import epath
+from jax.sharding import NamedSharding, PartitionSpec
+
+from pdns_jax.parallel import design_mesh
 
 
 class CheckpointError(RuntimeError):
@@ -130,9 +133,10 @@ class Checkpointer:
             raise CheckpointError(f"no checkpoint {generation} in {self.directory} (have {steps})")
         self._verify(generation)
         self._check_shapes(generation, template)
-        # Restored onto this process's first device whatever the devices it was saved from:
-        # a run may resume with another device count (run.cpu_devices).
-        device = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
+        # Restored replicated over this process's devices, as the run places its state,
+        # whatever the devices it was saved from: a run may resume with another device
+        # count (run.cpu_devices).
+        device = NamedSharding(design_mesh(), PartitionSpec())
 
         def abstract_leaf(x):
             s = ocp.utils.to_shape_dtype_struct(x)
