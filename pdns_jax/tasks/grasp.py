@@ -352,6 +352,11 @@ class GraspTask:
             return jax.lax.map(one, (rho, skip))
         return jax.lax.map(one, (rho, skip), batch_size=self.fem_batch)
 
+    def linked(self, adjacency) -> jax.Array:
+        """Whether a design's graph (``adjacency [n_max, n_max]``) links its fixed nodes."""
+        seed = jnp.arange(self.space.n_max) == 0
+        return reachable(adjacency, seed)[: self.space.n_fixed].all()
+
     def evaluation_cost(self, population: Population) -> jax.Array:
         """Expected relative cost of each design's evaluation ``[B]``, for sharing a batch out
         over devices: 0 for a design that is not simulated (unlinked or over the volume limit),
@@ -359,8 +364,7 @@ class GraspTask:
         def one(nodes, alive):
             graph = decode_graph(nodes, alive, self.space)
             rho = densities(graph, self.rasteriser)
-            linked = reachable(graph.adjacency, jnp.arange(self.space.n_max) == 0)[
-                : self.space.n_fixed].all()
+            linked = self.linked(graph.adjacency)
             volume = rho.mean()
             feasible = linked & (volume <= self.volume_limit)
             return jnp.where(feasible | (not self.skip_infeasible), volume, 0.0)
@@ -379,9 +383,7 @@ class GraspTask:
 
         graphs, rho, overflow = jax.vmap(decode)(population.nodes, population.alive)
         volume = rho.mean(axis=(1, 2))
-        seed = jnp.arange(self.space.n_max) == 0
-        linked = jax.vmap(lambda a: reachable(a, seed)[: self.space.n_fixed].all())(
-            graphs.adjacency)
+        linked = jax.vmap(self.linked)(graphs.adjacency)
         excess = volume - self.volume_limit
         skip = (~linked | (excess > 0)) if self.skip_infeasible else None
         values, statuses, histories = [], [], {}
