@@ -470,6 +470,7 @@ def make_simulator(scene: Scene):
             with friction, repeated with refreshed lagged state. Returns the result, the data
             it ended with and the number of solves."""
 
+            @jax.jit  # traced once, for the placeholder's shapes and every solve below
             def newton(data, u, target, force_scale, skip):
                 return newton_solve(potential, solver_mesh, solve, data, u, fixed, target,
                                     scene.newton, force_scale=force_scale, skip=skip,
@@ -503,7 +504,7 @@ def make_simulator(scene: Scene):
 
             # One traced Newton solve serves every pass (compile time): the loop starts from a
             # placeholder result at ``u`` whose lagged state is the previous step's solution.
-            shapes = jax.eval_shape(lambda: newton(data, u, target, force_scale, ~alive))
+            shapes = jax.eval_shape(newton, data, u, target, force_scale, ~alive)
             res0 = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
             res0 = res0._replace(u=u, status=jnp.asarray(NewtonStatus.CONVERGED, jnp.int32))
             res, data, n_solves, _ = lax.while_loop(

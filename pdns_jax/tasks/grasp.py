@@ -333,6 +333,7 @@ class GraspTask:
         path = jnp.asarray(scenario.path, rho.dtype)
         skip = jnp.zeros(rho.shape[0], bool) if skip is None else skip
 
+        @jax.jit  # traced once: ``not_run``'s shapes come from the trace ``cond`` reuses
         def run(r):
             return scenario_outputs(scenario, scenario.simulate(self.body(r), path))
 
