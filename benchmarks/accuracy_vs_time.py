@@ -44,6 +44,7 @@ import scipy.sparse as sp  # noqa: E402
 import scipy.sparse.linalg as spl  # noqa: E402
 
 import fem_jax  # noqa: E402, F401
+from benchmarks.common import timed  # noqa: E402
 from fem_jax.hyperelastic import ElasticTerm  # noqa: E402
 from fem_jax.materials import Material  # noqa: E402
 from fem_jax.mesh import StructuredMesh  # noqa: E402
@@ -55,15 +56,6 @@ from fem_jax.solvers import solve_spd  # noqa: E402
 COOK_REF = {8: 13.0694, 16: 13.5770, 32: 13.7214}
 COOK_GALLERY = 14.33
 ELASTICA = {1.0: 0.30172, 2.0: 0.49346, 5.0: 0.71379, 10.0: 0.81061}
-
-
-def _timed(fn, *args):
-    """``(result, first-call seconds (compile + run), warm seconds)``."""
-    t = time.perf_counter()
-    out = jax.block_until_ready(fn(*args))
-    t1 = time.perf_counter()
-    out = jax.block_until_ready(fn(*args))
-    return out, t1 - t, time.perf_counter() - t1
 
 
 def edge_load(mesh, total, edge="right"):
@@ -98,7 +90,7 @@ def bench_cook(sizes, n_steps, rtol):
         scene = Scene(mesh, dirichlet, pad, 1, material, loads=True, coords=coords,
                       newton=NewtonConfig(rtol=rtol), record_dofs=np.array([tip]))
         loads = np.linspace(1, n_steps, n_steps)[:, None] / n_steps * edge_load(mesh, 1.0)[None]
-        h, t_first, t_warm = _timed(jax.jit(make_simulator(scene)), jnp.ones(mesh.shape),
+        h, t_first, t_warm = timed(jax.jit(make_simulator(scene)), jnp.ones(mesh.shape),
                                     jnp.asarray(path), jnp.asarray(loads))
         uy = float(h.u[tip])
         ref = COOK_REF.get(n)
@@ -126,7 +118,7 @@ def bench_elastica(sizes, n_steps):
         scene = Scene(mesh, dirichlet, pad, 1,
                       Material(E=E, nu=0.3, plane="stress", thickness=1.0), loads=True,
                       record_dofs=2 * right + 1, newton=NewtonConfig(max_iters=60))
-        h, t_first, t_warm = _timed(jax.jit(make_simulator(scene)), jnp.ones(mesh.shape),
+        h, t_first, t_warm = timed(jax.jit(make_simulator(scene)), jnp.ones(mesh.shape),
                                     jnp.asarray(path), jnp.asarray(lam[:, None] * f))
         v = -np.asarray(h.u_record).mean(axis=1) / L
         errs = [v[int(np.argmin(np.abs(lam - a)))] / ELASTICA[a] - 1 for a in alphas]
@@ -167,7 +159,7 @@ def bench_solve(repeats):
     lin = jax.jit(lambda ke, b: solve_spd(mesh, ke, jnp.asarray(fixed), b))
     for total in (-1e-3, -0.5):
         f = jnp.asarray(edge_load(mesh, total))
-        r, t_first, t_warm = _timed(solve, f)
+        r, t_first, t_warm = timed(solve, f)
         ke = term.element_hessians(r.u, {"densities": rho})
         b = jnp.where(jnp.asarray(fixed), 0.0, f)
         jax.block_until_ready(lin(ke, b))
@@ -228,9 +220,9 @@ def finger_run(nelx, n_steps, rtol, dtype, stroke=6.0, batch=0):
     rho_j = jnp.asarray(rho, dtype)
     if batch:
         paths = jnp.asarray(path[None] * np.linspace(0.9, 1.1, batch)[:, None, None], dtype)
-        h, t_first, t_warm = _timed(jax.jit(jax.vmap(sim, in_axes=(None, 0))), rho_j, paths)
+        h, t_first, t_warm = timed(jax.jit(jax.vmap(sim, in_axes=(None, 0))), rho_j, paths)
         return None, None, int(np.max(np.sum(h.iterations, axis=1))), t_first, t_warm
-    h, t_first, t_warm = _timed(jax.jit(sim), rho_j, jnp.asarray(path, dtype))
+    h, t_first, t_warm = timed(jax.jit(sim), rho_j, jnp.asarray(path, dtype))
     ok = int(h.status) == 0
     return (float(h.u_record[-1, 0]) if ok else np.nan,
             float(h.reactions[-1, 1, 1]) if ok else np.nan,
@@ -312,14 +304,14 @@ CONTACT_VARIANTS = [("default", {}), ("dhat_rel", {"dhat_rel": 0.2}),
 
 def contact_run(settings):
     """``(pressing force, pull force, Newton iterations, first, warm seconds)`` of one grasp."""
-    from benchmarks.contact_perf import fin_ray_finger, grasp_scene
+    from benchmarks.common import fin_ray_finger, grasp_scene
 
     mesh = StructuredMesh(100, 52, 50.0, 26.0, 0.0, -18.0)
     rho = jnp.asarray(fin_ray_finger(mesh))
     opts = dict(settings)
     steps, dhat = opts.pop("steps"), opts.pop("dhat_rel")
     scene, path, _ = grasp_scene(mesh, steps, "rigid", dhat, **opts)
-    hist, t_first, t_warm = _timed(jax.jit(make_simulator(scene)), rho, path)
+    hist, t_first, t_warm = timed(jax.jit(make_simulator(scene)), rho, path)
     assert int(hist.status) == 0, int(hist.status)
     press = float(jnp.linalg.norm(hist.contact.force_normal[steps[0] - 1]))
     pull = -float(jnp.sum(hist.reactions[-1, :, 0]))

@@ -35,71 +35,20 @@ import time  # noqa: E402
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
-import shapely  # noqa: E402
 
 import fem_jax  # noqa: E402, F401
-from benchmarks.accuracy_vs_time import _timed  # noqa: E402
+from benchmarks.common import (  # noqa: E402
+    DISC,
+    DOMAIN,
+    S_NODE,
+    fin_ray_finger,
+    grasp_scene,
+    timed,
+)
 from fem_jax.contact import ContactModel, Disc, Wall  # noqa: E402
-from fem_jax.contact.soft import SoftDisc  # noqa: E402
 from fem_jax.materials import Material  # noqa: E402
 from fem_jax.mesh import StructuredMesh  # noqa: E402
-from fem_jax.simulate import Scene, make_simulator, pad_dirichlet  # noqa: E402
-from pdns_jax.geometry import rectangle_minus_discs  # noqa: E402
-from pdns_jax.phenotype import admissible_fraction  # noqa: E402
-
-DOMAIN = (0.0, 50.0, -18.0, 8.0)
-DISC = (28.0, -18.0, 17.5)
-F_NODE, S_NODE = (0.0, 8.0), (0.0, -6.0)
-
-
-def fin_ray_finger(mesh):
-    """Densities ``[52, 100]`` of a hand-made fin-ray finger (exact area fractions)."""
-    cx, cy, r = DISC
-    band = shapely.box(0.0, 5.5, 49.0, 8.0)
-    pillar = shapely.box(46.0, -17.5, 49.0, 8.0)
-    ang = np.radians(np.linspace(150.0, 20.0, 14))
-    arc = [(cx + 19.6 * np.cos(a), cy + 19.6 * np.sin(a)) for a in ang]
-    flank = shapely.LineString([S_NODE] + arc + [(47.0, -11.0)]).buffer(1.2)
-    ribs = [shapely.LineString([p, (p[0] + 3.0, 6.0)]).buffer(0.7) for p in arc[2::3]]
-    base = shapely.box(0.0, -7.5, 1.5, -4.5)
-    shape = shapely.union_all([band, pillar, flank, base, *ribs])
-    region = rectangle_minus_discs(DOMAIN, [DISC], clearance=0.5).intersection(
-        shapely.box(0.0, -17.5, 50.0, 8.0))
-    return admissible_fraction(mesh, shape.intersection(region))
-
-
-def grasp_scene(mesh, steps, contact, dhat_rel, radial=16, delta_y=5.0, delta_x=10.0,
-                **options):
-    """``contact``: ``None``, ``"rigid"`` or ``"soft"``, with ``"+self"`` for self-contact, or
-    ``"rigid+moving"``; ``options`` go to ContactModel. Returns ``(scene, path, pose_path)``,
-    ``pose_path`` ``None`` unless the disc moves."""
-    moving = contact == "rigid+moving"
-    if moving:
-        contact, options = "rigid", dict(options, moving=(1,))
-    if contact is not None and contact.endswith("+self"):
-        contact, options = contact[: -len("+self")], dict(options, self_contact=True)
-    n_close, n_pull = steps
-    n = n_close + n_pull
-    tr = np.zeros((n, 2, 2))
-    s = np.arange(1, n + 1)
-    tr[:, 1, 1] = -delta_y * np.minimum(s / n_close, 1.0)
-    pull = delta_x * np.clip((s - n_close) / max(n_pull, 1), 0.0, 1.0)
-    poses = None
-    if moving:  # the disc moves away instead of the finger
-        poses = jnp.asarray(np.stack([pull, 0.0 * pull, 0.0 * pull], axis=1)[:, None])
-    else:
-        tr[:, :, 0] = -pull[:, None]
-    pads = [mesh.nodes_near(F_NODE, 1.0), mesh.nodes_near(S_NODE, 1.0)]
-    dirichlet, pad, path = pad_dirichlet(mesh, pads, tr)
-    wall = Wall((0.0, 1.0), DOMAIN[2])
-    model = None
-    if contact == "rigid":
-        model = ContactModel((wall, Disc(DISC[:2], DISC[2], mu=0.5)), dhat_rel=dhat_rel,
-                             **options)
-    elif contact == "soft":
-        soft = SoftDisc(DISC[:2], DISC[2], Material(E=0.5), n_radial=radial, mu=0.5)
-        model = ContactModel((wall,), dhat_rel=dhat_rel, soft=soft, **options)
-    return Scene(mesh, dirichlet, pad, 2, Material(), contact=model), jnp.asarray(path), poses
+from fem_jax.simulate import make_simulator  # noqa: E402
 
 
 def contact_scaling(mesh, rho, capacities, repeats=5):
@@ -156,7 +105,7 @@ def main():
                                          args.dhat, args.radial)
         simulate = make_simulator(scene)
         sim = jax.jit(lambda r, p, f=simulate, q=poses: f(r, p, pose_path=q))
-        hist, t_first, t_warm = _timed(sim, rho, path)
+        hist, t_first, t_warm = timed(sim, rho, path)
         iters = int(np.sum(hist.iterations))
         results[contact] = t_warm / iters
         print(f"contact={contact}: status {int(hist.status)} (failed step "
@@ -181,7 +130,7 @@ def main():
                 continue
             batch = jnp.stack([rho] * args.batch)
             vsim = jax.jit(jax.vmap(sim, (0, None)))
-            hb, tb_first, tb_warm = _timed(vsim, batch, path)
+            hb, tb_first, tb_warm = timed(vsim, batch, path)
             print(f"  batch {args.batch}: compile+run {tb_first:.1f} s, run {tb_warm:.2f} s "
                   f"({tb_warm / args.batch:.2f} s per design), statuses "
                   f"{np.asarray(hb.status).tolist()}")

@@ -36,7 +36,10 @@ import jax  # noqa: E402
 import numpy as np  # noqa: E402
 from grasp_speed import simulated_densities, time_scenarios  # noqa: E402  (benchmarks/)
 
-from pdns_jax import config as config_lib  # noqa: E402
+try:  # the layer subpackages
+    from pdns_jax.runtime import config as config_lib
+except ModuleNotFoundError:  # a checkout of the flat layout, run side by side with this one
+    from pdns_jax import config as config_lib
 from pdns_jax.tasks import make_task  # noqa: E402
 
 

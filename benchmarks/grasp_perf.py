@@ -30,7 +30,7 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from pdns_jax import config as config_lib  # noqa: E402
+from pdns_jax.runtime import config as config_lib  # noqa: E402
 from pdns_jax.tasks import make_task  # noqa: E402
 from pdns_jax.tasks.grasp import build_scenario, reference_finger  # noqa: E402
 

@@ -21,9 +21,9 @@ import jax  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from pdns_jax import config as config_lib  # noqa: E402
-from pdns_jax.plot import plot_design  # noqa: E402
-from pdns_jax.scene_plot import grasp_frames, plot_scenes  # noqa: E402
+from pdns_jax.analysis.plot import plot_design  # noqa: E402
+from pdns_jax.analysis.scene_plot import grasp_frames, plot_scenes  # noqa: E402
+from pdns_jax.runtime import config as config_lib  # noqa: E402
 from pdns_jax.tasks import make_task  # noqa: E402
 from pdns_jax.tasks.grasp import reference_finger  # noqa: E402
 

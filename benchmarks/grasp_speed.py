@@ -35,11 +35,18 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from pdns_jax import config as config_lib  # noqa: E402
-from pdns_jax.genotype import random_population  # noqa: E402
-from pdns_jax.graph import reachable  # noqa: E402
 from pdns_jax.tasks import make_task  # noqa: E402
 from pdns_jax.tasks.grasp import reference_finger, scenario_outputs  # noqa: E402
+
+try:  # the layer subpackages
+    from pdns_jax.design.genotype import Population, random_population
+    from pdns_jax.design.graph import reachable
+    from pdns_jax.runtime import config as config_lib
+except ModuleNotFoundError:  # a checkout of the flat layout, timed side by side with this one
+    from pdns_jax.genotype import Population, random_population
+    from pdns_jax.graph import reachable
+
+    from pdns_jax import config as config_lib
 
 
 def make_designs(path, config, n_random, seed):
@@ -122,10 +129,9 @@ def measure_population(args):
     """The run's own evaluation (``pdns_jax.run.evaluator``: every scenario, the batch split
     over the devices) of the saved designs as one population, ``--repeats`` times."""
     if args.cpu_devices is not None:
-        from pdns_jax.parallel import use_cpu_devices
+        from pdns_jax.runtime.parallel import use_cpu_devices
 
         use_cpu_devices(args.cpu_devices)
-    from pdns_jax.genotype import Population
     from pdns_jax.run import evaluator
 
     config = config_lib.load(args.config, args.set)

@@ -20,11 +20,11 @@ import jax.numpy as jnp
 import numpy as np
 
 import pdns_jax  # noqa: F401  (float64)
-from pdns_jax.competition import competition_fitness, truncate
-from pdns_jax.engine import PDNS
-from pdns_jax.genotype import DesignSpace, random_population
-from pdns_jax.operators import graph_variation
-from pdns_jax.selection import tournament
+from pdns_jax.design.genotype import DesignSpace, random_population
+from pdns_jax.search.competition import competition_fitness, truncate
+from pdns_jax.search.engine import PDNS
+from pdns_jax.search.operators import graph_variation
+from pdns_jax.search.selection import tournament
 
 
 def timed(fn, *args, repeats=5, number=20):

@@ -20,10 +20,10 @@ import jax
 import numpy as np
 
 import pdns_jax  # noqa: F401  (float64)
-from pdns_jax.benchmark_problems import dtlz2, dtlz2_optimal_hypervolume, zdt1
-from pdns_jax.engine import PDNS
-from pdns_jax.metrics import hypervolume, mean_pairwise_distance
-from pdns_jax.operators import real_variation
+from pdns_jax.search.benchmark_problems import dtlz2, dtlz2_optimal_hypervolume, zdt1
+from pdns_jax.search.engine import PDNS
+from pdns_jax.search.metrics import hypervolume, mean_pairwise_distance
+from pdns_jax.search.operators import real_variation
 
 PROBLEMS = {
     # name: (n_var, n_obj, pop, n_gen, jax function, optimal hypervolume at ref 1.1)

@@ -15,10 +15,10 @@ import jax
 import numpy as np
 
 from fem_jax.mesh import StructuredMesh
-from pdns_jax.genotype import DesignSpace, random_population
-from pdns_jax.geometry import rectangle_minus_discs, topology
-from pdns_jax.graph import decode_graph
-from pdns_jax.phenotype import Rasteriser, design_densities, volume_fraction
+from pdns_jax.design.genotype import DesignSpace, random_population
+from pdns_jax.design.geometry import rectangle_minus_discs, topology
+from pdns_jax.design.graph import decode_graph
+from pdns_jax.design.phenotype import Rasteriser, design_densities, volume_fraction
 
 BOUNDS = (0.0, 50.0, -18.0, 8.0)
 

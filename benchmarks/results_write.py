@@ -2,8 +2,8 @@
 
 Writes ``--generations`` records of the paper-scale grasp run (N = 300 designs, n_max = 48
 node slots, 4 objectives, 10 descriptors; random values, so compression does not flatter the
-figures) through :class:`pdns_jax.results.ResultsWriter` (append in place, SWMR), and, as the
-baseline, through the previous write path (copy the file, append one group, fsync, rename),
+figures) through :class:`~pdns_jax.runtime.results.ResultsWriter` (append in place, SWMR), and,
+as the baseline, through the previous write path (copy the file, append one group, fsync, rename),
 and prints the median time per generation over the first and the last ten, and the file size.
 
 Usage::
@@ -25,7 +25,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from pdns_jax.results import _FIELDS, ResultsWriter, load
+from pdns_jax.runtime.results import _FIELDS, ResultsWriter, load
 
 N, N_MAX, M, D = 300, 48, 4, 10
 

@@ -11,7 +11,7 @@ f4 with f1, f2, f3) as ordinary ``pdns_jax.run`` run folders under ``runs/study_
 ``configs/grasp_*.toml``; a finished run is skipped, an interrupted one resumed. Every run
 evolves in the 4-objective run's design region: runs without the large disc keep clear of it
 (``grasp.keep_out``), so that no design starts inside an object it was not trained on. ``sets``
-extracts the thirteen design sets (:func:`pdns_jax.studies.extract_design_sets`), ``grid``
+extracts the thirteen design sets (:func:`pdns_jax.analysis.studies.extract_design_sets`), ``grid``
 evaluates them on the four scenarios with the object moved along x and draws the 4x4 figure,
 ``unseen`` evaluates every design of the sets on the concave column and the coral and keeps
 the best of each run. Each step writes into ``runs/study_<scale>/`` and reuses what an earlier
@@ -80,8 +80,8 @@ def _launch(name: str, scale: str, generations: int | None) -> tuple[str, int, f
     if generations is not None:
         sets.append(f"budget.generations={generations}")
     if (out / "results.h5").exists():
-        from pdns_jax import config as config_lib
-        from pdns_jax.results import load
+        from pdns_jax.runtime import config as config_lib
+        from pdns_jax.runtime.results import load
 
         res = load(out)
         wanted = config_lib.load(ROOT / "configs" / f"grasp_{name}.toml", sets)
@@ -120,13 +120,13 @@ def _offsets(scale: str) -> list[float]:
 
 def _reference_config(scale: str):
     """The 4-objective run's configuration at ``scale``: the test scenarios and mesh."""
-    from pdns_jax import config as config_lib
+    from pdns_jax.runtime import config as config_lib
 
     return config_lib.load(ROOT / "configs" / "grasp_4obj.toml", run_overrides("4obj", scale))
 
 
 def extract_sets(scale: str) -> dict:
-    from pdns_jax import studies
+    from pdns_jax.analysis import studies
 
     d = study_dir(scale)
     sizes = SCALES[scale]["sets"]
@@ -143,7 +143,7 @@ def extract_sets(scale: str) -> dict:
 def _reference_finger_set(run_4obj: Path) -> dict:
     """The hand-built fin-ray finger (``pdns_jax.tasks.grasp.reference_finger``) as a set of
     one, on the 4-objective run's task: a design that touches every object, for comparison."""
-    from pdns_jax import studies
+    from pdns_jax.analysis import studies
     from pdns_jax.tasks import make_task
     from pdns_jax.tasks.grasp import reference_finger
 
@@ -154,7 +154,7 @@ def _reference_finger_set(run_4obj: Path) -> dict:
 
 
 def _densities(scale: str, sets: dict) -> dict:
-    from pdns_jax import studies
+    from pdns_jax.analysis import studies
 
     d = study_dir(scale)
     return {name: studies.design_densities(d / ("4obj" if s["run"] == "reference" else s["run"]),
@@ -163,7 +163,7 @@ def _densities(scale: str, sets: dict) -> dict:
 
 
 def _progress(t0):
-    from pdns_jax import studies
+    from pdns_jax.analysis import studies
 
     def report(name, dx, values, status):
         print(f"  {name:16s} offset {dx:+5.1f} mm: best {values.min():+9.3g}, "
@@ -175,7 +175,7 @@ def _progress(t0):
 
 
 def robustness_grid(scale: str) -> dict:
-    from pdns_jax import studies
+    from pdns_jax.analysis import studies
 
     d = study_dir(scale)
     sets = studies.load_sets(d / "design_sets.h5")
@@ -193,7 +193,7 @@ def robustness_grid(scale: str) -> dict:
 
 
 def unseen_objects(scale: str) -> dict:
-    from pdns_jax import studies
+    from pdns_jax.analysis import studies
     from pdns_jax.tasks import make_task
 
     d = study_dir(scale)

@@ -9,9 +9,9 @@ or polish step):
 
 * ``plain``: PDNS alone.
 * ``gradient``: every offspring refined with ``--gradient-steps S`` Adam steps
-  (``pdns_jax.refine``), ``generations / (1 + S)`` generations.
+  (``pdns_jax.search.refine``), ``generations / (1 + S)`` generations.
 * ``polish``: PDNS, then the ``--polish-top K`` best distinct feasible designs polished
-  (``pdns_jax.polish``: ``--polish-rounds R`` rounds of ``--polish-steps S`` projected Adam
+  (``pdns_jax.search.polish``: ``--polish-rounds R`` rounds of ``--polish-steps S`` projected Adam
   steps, beams kept within a round, thinned nodes pruned between rounds) and the best kept;
   the run is ``ceil(K S R / pop)`` generations shorter.
 * ``memetic``: the same, and every ``--memetic-every`` generations the ``--memetic-top`` best
@@ -21,7 +21,7 @@ or polish step):
   representation can express from what the search finds.
 
 The same designs are then evaluated as the finished 0/1 parts they describe, on a mesh
-``--refine`` times finer (default 4) with the same linear FEM (``pdns_jax.parts``): the graph
+``--refine`` times finer (default 4) with the same linear FEM (``pdns_jax.design.parts``): the graph
 design from its exact geometry (elements more than half covered), the SIMP field interpolated
 and thresholded at its own volume fraction. "part ratio" is graph / SIMP there; it is the
 comparison ``docs/benchmarks_linear.md`` reports. ``topology_optima.png`` draws the three
@@ -48,12 +48,10 @@ import numpy as np  # noqa: E402
 from fem_jax.linear import volume_fraction  # noqa: E402
 from fem_jax.problems import refine  # noqa: E402
 from fem_jax.topopt import simp  # noqa: E402
-from pdns_jax import config as config_lib  # noqa: E402
-from pdns_jax.genotype import Population  # noqa: E402
-from pdns_jax.geometry import topology  # noqa: E402
-from pdns_jax.graph import decode_graph  # noqa: E402
-from pdns_jax.parts import graph_part, part_objective, simp_part  # noqa: E402
-from pdns_jax.polish import polisher  # noqa: E402
+from pdns_jax.design.genotype import Population  # noqa: E402
+from pdns_jax.design.geometry import topology  # noqa: E402
+from pdns_jax.design.graph import decode_graph  # noqa: E402
+from pdns_jax.design.parts import graph_part, part_objective, simp_part  # noqa: E402
 from pdns_jax.run import (  # noqa: E402
     build_engine,
     evaluator,
@@ -61,6 +59,8 @@ from pdns_jax.run import (  # noqa: E402
     initial_state,
     tell_fn,
 )
+from pdns_jax.runtime import config as config_lib  # noqa: E402
+from pdns_jax.search.polish import polisher  # noqa: E402
 from pdns_jax.tasks import make_task  # noqa: E402
 from pdns_jax.tasks.grasp import chain_design  # noqa: E402
 

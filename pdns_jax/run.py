@@ -6,7 +6,7 @@ task, :mod:`pdns_jax.tasks`) and writes the run folder::
     DIR/config.toml      the resolved configuration
     DIR/checkpoints/N    orbax checkpoints of the engine state (every ``run.checkpoint_every``
                          generations, at the end and on Ctrl-C)
-    DIR/results.h5       logged generations and the final front (``pdns_jax.results``)
+    DIR/results.h5       logged generations and the final front (``pdns_jax.runtime.results``)
     DIR/plots/*.png      hypervolume, front, gallery (``python -m pdns_jax.plot DIR``)
 
 Each generation is one jitted call (selection, variation, sharded evaluation, competition,
@@ -15,7 +15,6 @@ truncation). Errors in the input give one line on stderr and a non-zero exit.
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import fcntl
 import json
@@ -32,15 +31,16 @@ import numpy as np
 from jax.sharding import NamedSharding, PartitionSpec
 
 import pdns_jax
-from pdns_jax import config as config_lib
-from pdns_jax.checkpoint import Checkpointer, CheckpointError
-from pdns_jax.engine import PDNS, EngineState, front_mask
-from pdns_jax.genotype import Population, chain_population, random_population
-from pdns_jax.metrics import HypervolumeReference
-from pdns_jax.operators import GraphVariation, graph_variation
-from pdns_jax.parallel import design_mesh, shard_batch, use_cpu_devices
-from pdns_jax.refine import gradient_refiner
-from pdns_jax.results import ResultsWriter, config_changes, load_attrs
+from pdns_jax.design.genotype import Population, chain_population, random_population
+from pdns_jax.runtime import config as config_lib
+from pdns_jax.runtime.checkpoint import Checkpointer, CheckpointError
+from pdns_jax.runtime.cli import ArgumentParser
+from pdns_jax.runtime.parallel import design_mesh, shard_batch, use_cpu_devices
+from pdns_jax.runtime.results import ResultsWriter, config_changes, load_attrs
+from pdns_jax.search.engine import PDNS, EngineState, front_mask
+from pdns_jax.search.metrics import HypervolumeReference
+from pdns_jax.search.operators import GraphVariation, graph_variation
+from pdns_jax.search.refine import gradient_refiner
 from pdns_jax.tasks import make_task
 
 
@@ -81,7 +81,7 @@ def evaluator(task):
     along the population axis. It is compiled on its own (once per batch size and task), so
     the initial population, every generation and a resume in the same process share one
     compiled simulation. A task with an ``evaluation_cost`` has its designs dealt to the
-    devices by that cost (:func:`~pdns_jax.parallel.shard_batch`)."""
+    devices by that cost (:func:`~pdns_jax.runtime.parallel.shard_batch`)."""
     if task not in _EVALUATORS:
         cost = getattr(task, "evaluation_cost", None)
         compiled = jax.jit(lambda population: shard_batch(
@@ -326,7 +326,8 @@ def run(config, out: Path, *, resume: bool = False, stop_after: int | None = Non
     """Run (or resume) the job described by ``config`` into ``out``; returns ``out``.
 
     On resume ``config`` may differ from the run folder's ``config.toml`` only in
-    :data:`pdns_jax.config.RESUMABLE` settings (else :class:`~pdns_jax.config.ConfigError`);
+    :data:`pdns_jax.runtime.config.RESUMABLE` settings (else
+    :class:`~pdns_jax.runtime.config.ConfigError`);
     such changes are applied, printed, stored in ``config.toml`` and recorded in the results
     with the generation they took effect. ``stop_after`` ends the run after that many
     generations in total (for tests), as an interruption would. On Ctrl-C the state of the last
@@ -446,7 +447,7 @@ def finish(task, state: EngineState, writer: ResultsWriter, out: Path,
     extras = jax.tree_util.tree_map(lambda x: np.asarray(x)[front], state.genotypes.extras)
     writer.write_front(rec, np.asarray(rho), task.mesh, extras=extras,
                        objective_names=list(task.objective_names))
-    from pdns_jax.plot import plot_run
+    from pdns_jax.analysis.plot import plot_run
 
     frames = " (the best design per objective simulated again for its frames)" if (
         task.name == "grasp") else ""
@@ -455,7 +456,7 @@ def finish(task, state: EngineState, writer: ResultsWriter, out: Path,
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m pdns_jax.run", description=__doc__.split(
+    parser = ArgumentParser(prog="python -m pdns_jax.run", description=__doc__.split(
         "\n")[0])
     parser.add_argument("--config", required=True, help="TOML configuration file")
     parser.add_argument("--out", help="run folder (default: the config's run.out)")

@@ -18,8 +18,8 @@ def grasp_run(tmp_path_factory):
     """A grasp run folder (``configs/grasp_small.toml``) whose front holds the reference
     finger, a finger made of two pieces (one from F, one from S) and an empty design, with
     synthetic per-scenario histories, written as a run writes it (no simulation)."""
-    from pdns_jax import config as config_lib
-    from pdns_jax.results import ResultsWriter
+    from pdns_jax.runtime import config as config_lib
+    from pdns_jax.runtime.results import ResultsWriter
     from pdns_jax.tasks import make_task
     from pdns_jax.tasks.grasp import chain_design, reference_finger
 

@@ -11,10 +11,10 @@ import h5py
 import numpy as np
 import pytest
 
-from pdns_jax import config as config_lib
-from pdns_jax.checkpoint import Checkpointer, CheckpointError
-from pdns_jax.results import config_changes, load
 from pdns_jax.run import main, run
+from pdns_jax.runtime import config as config_lib
+from pdns_jax.runtime.checkpoint import Checkpointer, CheckpointError
+from pdns_jax.runtime.results import config_changes, load
 
 ROOT = Path(__file__).parent.parent
 TINY = [
@@ -237,7 +237,7 @@ def test_resume_applies_records_and_prints_an_allowed_change(tmp_path, capsys):
 def test_hypervolume_reference_is_the_tasks_and_moves(straight):
     """The reference is the task's fixed point (recorded in the results); a run whose best
     compliance falls shows a growing hypervolume, by log10 of the factor it fell by."""
-    from pdns_jax.metrics import HypervolumeReference
+    from pdns_jax.search.metrics import HypervolumeReference
     from pdns_jax.tasks import make_task
 
     res = load(straight)
@@ -351,7 +351,7 @@ def test_a_second_process_in_the_same_folder_is_refused(straight, capsys):
 def test_disk_full_is_a_one_line_error(tmp_path, capsys, monkeypatch):
     import errno
 
-    from pdns_jax import results
+    from pdns_jax.runtime import results
 
     def full(*args, **kwargs):
         raise OSError(errno.ENOSPC, "No space left on device", str(tmp_path / "results.h5"))
@@ -382,8 +382,8 @@ def test_progress_is_a_bar_on_a_terminal_and_plain_lines_in_a_log():
     with throughput counted from the starting state (a resume: generation 40 here)."""
     from types import SimpleNamespace
 
-    from pdns_jax.metrics import HypervolumeReference
     from pdns_jax.run import Progress
+    from pdns_jax.search.metrics import HypervolumeReference
 
     reference = HypervolumeReference(np.array([1.0]), np.ones(1), np.zeros(1, bool))
 

@@ -16,7 +16,7 @@ _TASKS: dict = {}
 
 
 def make_task(config):
-    """The task of a validated :class:`pdns_jax.config.Config`.
+    """The task of a validated :class:`pdns_jax.runtime.config.Config`.
 
     Tasks are cached per defining settings (task, genotype, descriptor, grasp set-up,
     scenarios), so a resumed or repeated run in the same process reuses its compiled

@@ -3,8 +3,8 @@
 A task is static configuration (close over it in ``jit``) with these members:
 
 - ``name``, ``n_objectives``, ``objective_names`` (for logs and plots);
-- ``space`` (:class:`~pdns_jax.genotype.DesignSpace`), ``rasteriser``
-  (:class:`~pdns_jax.phenotype.Rasteriser`), ``mesh`` (the background mesh), ``region`` (the
+- ``space`` (:class:`~pdns_jax.design.genotype.DesignSpace`), ``rasteriser``
+  (:class:`~pdns_jax.design.phenotype.Rasteriser`), ``mesh`` (the background mesh), ``region`` (the
   admissible region as Shapely geometry, or None) and ``volume_limit``;
 - ``design(nodes, alive) -> (graph, densities [nely, nelx])`` for one design;
 - ``evaluate(population) -> Evaluation`` for a batch.

@@ -60,17 +60,17 @@ from fem_jax.materials import Material
 from fem_jax.mesh import StructuredMesh
 from fem_jax.newton import NewtonConfig, NewtonStatus
 from fem_jax.simulate import AdaptiveSteps, Scene, make_simulator, pad_dirichlet
-from pdns_jax.descriptors import DEFAULT_DESCRIPTOR, DescriptorInput, check_names, descriptor
-from pdns_jax.genotype import DesignSpace, Population
-from pdns_jax.graph import decode_graph, reachable
-from pdns_jax.metrics import HypervolumeReference
-from pdns_jax.phenotype import (
+from pdns_jax.design.descriptors import DEFAULT_DESCRIPTOR, DescriptorInput, check_names, descriptor
+from pdns_jax.design.genotype import DesignSpace, Population
+from pdns_jax.design.graph import decode_graph, reachable
+from pdns_jax.design.phenotype import (
     Rasteriser,
     admissible_fraction,
     connected_material,
     densities,
     rasterise,
 )
+from pdns_jax.search.metrics import HypervolumeReference
 from pdns_jax.tasks.base import Evaluation
 
 HISTORY_FIELDS = ("pull_force", "contact_force", "contact_area", "object_energy", "reactions",
@@ -82,7 +82,7 @@ class Scenario:
     """One grasp simulation set up on the background mesh (static).
 
     Attributes:
-      name: objective name. spec: its :class:`pdns_jax.config.ScenarioConfig`.
+      name: objective name. spec: its :class:`pdns_jax.runtime.config.ScenarioConfig`.
       scene: the :class:`fem_jax.simulate.Scene`. path: ``[n_steps, n_dofs]`` pad displacements.
       base: ``[n_steps, 2]`` displacement of the base (F and S move together along x; S also
         closes along y) at the end of each step (mm).
@@ -117,7 +117,7 @@ def polygon_outline(spec) -> np.ndarray:
 def admissible_region(setup, scenarios, mesh: StructuredMesh):
     """The mesh-rounded admissible region (see the module docstring) as Shapely geometry; the
     discs of ``setup.keep_out`` are excluded like objects."""
-    from pdns_jax.geometry import rectangle_minus_discs
+    from pdns_jax.design.geometry import rectangle_minus_discs
 
     bounds = (setup.x0, setup.x0 + setup.width, setup.y0 + setup.clearance,
               setup.y0 + setup.height)
@@ -139,7 +139,7 @@ def admissible_region(setup, scenarios, mesh: StructuredMesh):
 
 
 def _check_scenario(i, s, setup) -> None:
-    from pdns_jax.config import ConfigError
+    from pdns_jax.runtime.config import ConfigError
 
     where = f"scenario[{i}] ({s.name})"
     xmin, xmax = setup.x0, setup.x0 + setup.width
@@ -171,7 +171,7 @@ def _check_scenario(i, s, setup) -> None:
 
 
 def _check_polygon(where, s, box) -> None:
-    from pdns_jax.config import ConfigError
+    from pdns_jax.runtime.config import ConfigError
 
     if len(s.vertices) < 3:
         raise ConfigError(f"{where}.vertices: a polygon needs at least 3 vertices, got "
@@ -476,8 +476,9 @@ def reference_finger(task: GraspTask, spacing: float = 4.0) -> Population:
 
 
 def make_grasp_task(config) -> GraspTask:
-    """The grasp task of a validated :class:`pdns_jax.config.Config` (``task.name = "grasp"``)."""
-    from pdns_jax.config import ConfigError
+    """The grasp task of a validated :class:`pdns_jax.runtime.config.Config` (``task.name =
+    "grasp"``)."""
+    from pdns_jax.runtime.config import ConfigError
 
     setup, g, t = config.grasp, config.genotype, config.task
     for i, s in enumerate(config.scenario):

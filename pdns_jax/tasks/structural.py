@@ -29,11 +29,11 @@ import numpy as np
 from fem_jax import linear, problems
 from fem_jax.problems import Problem
 from fem_jax.solvers import SolveStatus
-from pdns_jax.descriptors import DEFAULT_DESCRIPTOR, DescriptorInput, check_names, descriptor
-from pdns_jax.genotype import DesignSpace, Population
-from pdns_jax.graph import decode_graph, reachable
-from pdns_jax.metrics import HypervolumeReference
-from pdns_jax.phenotype import Rasteriser, densities, rasterise
+from pdns_jax.design.descriptors import DEFAULT_DESCRIPTOR, DescriptorInput, check_names, descriptor
+from pdns_jax.design.genotype import DesignSpace, Population
+from pdns_jax.design.graph import decode_graph, reachable
+from pdns_jax.design.phenotype import Rasteriser, densities, rasterise
+from pdns_jax.search.metrics import HypervolumeReference
 from pdns_jax.tasks.base import Evaluation
 
 _FACTORIES = {
@@ -80,7 +80,7 @@ class StructuralTask:
 
     @functools.cached_property
     def hv_reference(self) -> HypervolumeReference:
-        """Fixed hypervolume reference (:class:`~pdns_jax.metrics.HypervolumeReference`).
+        """Fixed hypervolume reference (:class:`~pdns_jax.search.metrics.HypervolumeReference`).
 
         Compliance in decades above the full solid domain's, ``log10(C / C_solid)``, against
         that of the all-void domain, ``log10(E_0 / E_min)`` (9 for top88's contrast; 12 when
@@ -163,8 +163,8 @@ class StructuralTask:
 
 
 def make_structural_task(config) -> StructuralTask:
-    """The task of a validated :class:`pdns_jax.config.Config`."""
-    from pdns_jax.config import ConfigError
+    """The task of a validated :class:`pdns_jax.runtime.config.Config`."""
+    from pdns_jax.runtime.config import ConfigError
 
     t, g = config.task, config.genotype
     if t.name not in _FACTORIES:
