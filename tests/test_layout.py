@@ -50,7 +50,7 @@ def violations(root: Path) -> list[str]:
                 found.append(f"{path.relative_to(root)} imports {name}")
     for path in sorted(root.glob("pdns_jax/**/*.py")):
         rel = path.relative_to(root).with_suffix("")
-        here = layer(".".join(rel.parts)) if len(rel.parts) > 2 else None
+        here = layer(".".join(rel.parts))
         if here is None:
             continue
         for name in imported_modules(path):

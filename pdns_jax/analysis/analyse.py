@@ -230,17 +230,10 @@ def _plots(a: dict, task, last: dict, out: Path) -> None:
 def write_analysis(run_dir, *, k: int = 8, plots: bool = True) -> dict:
     """Analyse ``RUN_DIR`` and write ``RUN_DIR/analysis/``; returns the analysis (JSON
     fields)."""
-    from pdns_jax.runtime import config as config_lib
-    from pdns_jax.runtime.results import load
+    from pdns_jax.analysis.run_folder import open_run
 
     run_dir = Path(run_dir)
-    res = load(run_dir)
-    if not res["generations"]:
-        raise ValueError(f"{run_dir}: no generation logged yet")
-    config = config_lib.from_results_attrs(res["attrs"])
-    from pdns_jax.tasks import make_task
-
-    task = make_task(config)
+    res, _, task = open_run(run_dir)
     a = analyse(res, [str(n) for n in task.objective_names], k)
     out = run_dir / "analysis"
     out.mkdir(exist_ok=True)

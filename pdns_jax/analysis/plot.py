@@ -119,18 +119,12 @@ def plot_run(run_dir, *, gallery_size: int = 6, seed: int = 0, frames: bool = Tr
     """
     from pathlib import Path
 
-    from pdns_jax.runtime import config as config_lib
-    from pdns_jax.runtime.results import load
+    from pdns_jax.analysis.run_folder import open_run
     from pdns_jax.search.metrics import HypervolumeReference
-    from pdns_jax.tasks import make_task
 
     run_dir = Path(run_dir)
-    res = load(run_dir)
+    res, config, task = open_run(run_dir)
     gens = res["generations"]
-    if not gens:
-        raise ValueError(f"{run_dir}: no generation logged yet")
-    config = config_lib.from_results_attrs(res["attrs"])
-    task = make_task(config)
     reference = HypervolumeReference.from_attrs(res["attrs"])
     out = run_dir / "plots"
     out.mkdir(exist_ok=True)

@@ -25,11 +25,10 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from pdns_jax.analysis.plot import front_of  # noqa: E402
+from pdns_jax.analysis.run_folder import open_run  # noqa: E402
 from pdns_jax.runtime import config as config_lib  # noqa: E402
 from pdns_jax.runtime.cli import ArgumentParser  # noqa: E402
-from pdns_jax.runtime.results import load  # noqa: E402
 from pdns_jax.search.metrics import HypervolumeReference  # noqa: E402
-from pdns_jax.tasks import make_task  # noqa: E402
 
 _HISTORY_FIELDS = ("pull_force", "contact_area", "object_energy", "min_distance")
 
@@ -136,11 +135,7 @@ def write_report(run_dir, *, max_designs: int = 48, frames: bool = True) -> Path
     frames of the elites (one recorded simulation per scenario and elite).
     """
     run_dir = Path(run_dir)
-    res = load(run_dir)
-    if not res["generations"]:
-        raise ValueError(f"{run_dir}: no generation logged yet")
-    config = config_lib.from_results_attrs(res["attrs"])
-    task = make_task(config)
+    res, config, task = open_run(run_dir)
     names = [str(n) for n in task.objective_names]
     reference = HypervolumeReference.from_attrs(res["attrs"])
     designs, final = _front_designs(res)
