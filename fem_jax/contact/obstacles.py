@@ -11,9 +11,13 @@ segment (batch with ``vmap``):
 * ``distances(pa, pb) -> [n_pairs]``: signed distances (mm), negative when penetrating (only
   the disc and the wall have an inside; polygon pairs are unsigned, the step filter keeps them
   apart);
-* ``weights(length) -> [n_pairs]``: quadrature weight of each pair (mm), from the segment's
-  rest ``length``: a segment against the disc carries its length, each end point half of it,
-  a polygon vertex its share of the polygon's perimeter;
+* ``weights(pa, pb, length, dhat) -> [n_pairs]``: quadrature weight of each pair (mm), from
+  the segment's rest ``length`` (``dhat`` the barrier's reach, mm): against the wall and the
+  disc the segment carries its length projected on the obstacle's tangent (:func:`facing`),
+  so a side edge meeting the obstacle at a corner counts nothing and each length of the
+  obstacle's surface is counted once; against a polygon the mean of the body's and the
+  polygon's quadratures with duplicates subtracted (some weights are negative, see
+  :class:`Polygon`);
 * ``frames(pa, pb) -> (beta [n_pairs], normal [n_pairs, 2])``: closest-point parameter on the
   segment and unit normal pointing from the obstacle to the body (friction, force directions);
 * ``motion_bound(da, db) -> [n_pairs]``: a bound on how fast each pair's distance can shrink
@@ -45,8 +49,35 @@ __all__ = ["Wall", "Disc", "Polygon"]
 
 
 def _unit(v):
-    n = jnp.sqrt(jnp.dot(v, v))
-    return v / jnp.where(n > 0, n, 1.0)
+    """``v / |v|``, 0 for ``v = 0`` with a zero derivative there (the weights of an unused
+    slot whose segment passes through a disc's centre are differentiated)."""
+    sq = jnp.dot(v, v)
+    ok = sq > 0
+    safe = jnp.where(ok, v, jnp.ones_like(v))
+    return jnp.where(ok, safe / jnp.sqrt(jnp.dot(safe, safe)), jnp.zeros_like(v))
+
+
+# Width of the smoothed |cos| in :func:`facing` (a segment within about 3 degrees of the
+# obstacle's normal direction counts nearly nothing; a parallel one counts exactly 1).
+_FACING_EPS = 0.05
+
+
+def facing(e, normal):
+    """Share of segment ``e = pb - pa`` ``[..., 2]`` that faces an obstacle whose unit normal
+    at the closest point is ``normal`` ``[..., 2]`` (broadcasting): ``|cos|`` of the angle
+    between ``e`` and the obstacle's tangent, smoothed near 0 (``x^2 sqrt(1 + eps^2) /
+    sqrt(x^2 + eps^2)``) so the weight stays twice differentiable when a side edge turns
+    through the normal direction. In [0, 1]: 1 for a segment along the obstacle's surface, 0
+    for one along its normal, never above ``|cos|``."""
+    sq = jnp.sum(e * e, axis=-1)
+    x = (e[..., 0] * normal[..., 1] - e[..., 1] * normal[..., 0]) / jnp.sqrt(
+        jnp.where(sq > 0, sq, 1.0))
+    eps = _FACING_EPS
+    return x * x * math.sqrt(1.0 + eps * eps) / jnp.sqrt(x * x + eps * eps)
+
+
+def _smoothstep(t):
+    return t * t * (3.0 - 2.0 * t)
 
 
 def _check_mu(name, mu):
@@ -57,7 +88,9 @@ def _check_mu(name, mu):
 @dataclasses.dataclass(frozen=True, eq=False)
 class Wall:
     """Rigid half-plane ``{x : normal . x <= offset}``; the body stays where ``normal . x >
-    offset``. Pairs: the segment's two end points (weight half the length each).
+    offset``. Pairs: the segment's two end points, each weighing half the segment's length
+    projected on the wall (:func:`facing`): the trapezoid rule for the barrier along the
+    boundary, in which a side edge standing on the wall adds nothing to its corner node.
 
     Attributes:
       normal: unit vector ``(nx, ny)`` into the admissible side.
@@ -89,8 +122,9 @@ class Wall:
         d = self.distances(pa, pb)
         return jnp.where(d > 0, d * d, 0.0)
 
-    def weights(self, length):
-        return jnp.stack([0.5 * length, 0.5 * length])
+    def weights(self, pa, pb, length, dhat):
+        share = 0.5 * length * facing(pb - pa, jnp.asarray(self.normal, pa.dtype))
+        return jnp.stack([share, share])
 
     def frames(self, pa, pb):
         n = jnp.asarray(self.normal, pa.dtype)
@@ -115,10 +149,15 @@ class Wall:
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class Disc:
-    """Rigid disc (analytic distance). One pair per segment: the disc against the whole
+    """Rigid disc (analytic distance). Three pairs per segment: the disc against the whole
     segment, ``d = |c - closest point of [pa, pb]| - radius`` (so a small disc cannot slip
-    between two boundary nodes), weighted by the segment length.
-
+    between two boundary nodes), then against each end point. The segment's length ``L``
+    projected on the disc's tangent (:func:`facing`) is shared: ``g L`` at the closest point
+    and ``(1 - g) L / 2`` at each end (the trapezoid rule, which reads the barrier where the
+    nodes are), with ``g`` a smoothstep of how much closer than its nearer end the segment's
+    inside comes to the disc, from 0 (no closer: a face beside or along a large disc, a
+    corner) to 1 at ``dhat`` closer (a small disc between two nodes). The weights are
+    continuous with a continuous derivative as the closest point moves.
     Attributes:
       centre: ``(x, y)`` (mm). radius: (mm, > 0). mu: friction coefficient.
       is_object: whether forces on it are reported as the object's (default True).
@@ -128,7 +167,7 @@ class Disc:
     radius: float
     mu: float = 0.0
     is_object: bool = True
-    n_pairs = 1
+    n_pairs = 3
 
     def __post_init__(self):
         c = np.asarray(self.centre, dtype=float)
@@ -141,24 +180,35 @@ class Disc:
 
     def distances(self, pa, pb):
         c = jnp.asarray(self.centre, pa.dtype)
+        sq = jnp.stack([point_segment_sq_distance(c, pa, pb), jnp.sum((pa - c) ** 2),
+                        jnp.sum((pb - c) ** 2)])
         # Floored so that a centre on an (unused) segment cannot give a NaN gradient.
-        sq = jnp.maximum(point_segment_sq_distance(c, pa, pb), jnp.finfo(pa.dtype).tiny)
-        return (jnp.sqrt(sq) - self.radius)[None]
+        return jnp.sqrt(jnp.maximum(sq, jnp.finfo(pa.dtype).tiny)) - self.radius
 
     def sq_distances(self, pa, pb):
         d = self.distances(pa, pb)
         return jnp.where(d > 0, d * d, 0.0)
 
-    def weights(self, length):
-        return jnp.reshape(length, (1,))
+    def weights(self, pa, pb, length, dhat):
+        d = self.distances(pa, pb)
+        # the nearer end's distance, smoothed over 0.02 dhat (never below the exact minimum)
+        eps = 0.02 * dhat
+        nearer = 0.5 * (d[1] + d[2] - jnp.sqrt((d[1] - d[2]) ** 2 + eps * eps) + eps)
+        g = _smoothstep(jnp.clip((nearer - d[0]) / dhat, 0.0, 1.0))
+        c = jnp.asarray(self.centre, pa.dtype)
+        t = segment_parameter(c, pa, pb)
+        share = length * facing(pb - pa, _unit(pa + t * (pb - pa) - c))
+        return share * jnp.stack([g, 0.5 * (1.0 - g), 0.5 * (1.0 - g)])
 
     def frames(self, pa, pb):
         c = jnp.asarray(self.centre, pa.dtype)
         t = segment_parameter(c, pa, pb)
-        return t[None], _unit(pa + t * (pb - pa) - c)[None]
+        beta = jnp.stack([t, jnp.zeros_like(t), jnp.ones_like(t)])
+        return beta, jnp.stack([_unit(pa + t * (pb - pa) - c), _unit(pa - c), _unit(pb - c)])
 
     def motion_bound(self, da, db):
-        return jnp.maximum(jnp.linalg.norm(da), jnp.linalg.norm(db))[None]
+        la, lb = jnp.linalg.norm(da), jnp.linalg.norm(db)
+        return jnp.stack([jnp.maximum(la, lb), la, lb])
 
     def inside(self, p):
         c = jnp.asarray(self.centre, p.dtype)
@@ -180,10 +230,19 @@ class Disc:
 class Polygon:
     """Rigid simple polygon (concave allowed), vertices counter-clockwise or clockwise.
 
-    Pairs per body segment, as ipc-toolkit sums them in 2D: each of the segment's two end
-    points against every polygon edge (weight half the segment length each), then every polygon
-    vertex against the segment (weight half the two adjacent polygon edges). Distances are
-    unsigned point-segment distances with the clamped parameter.
+    The barrier is the mean of two quadratures of the same contact (Convergent IPC, Li et al.
+    2023, as ipc-toolkit's area-weighted potential with its improved max approximator): the
+    body's nodes against the polygon and the polygon's vertices against the body, each point
+    weighted by the boundary length it stands for projected on the contact's tangent
+    (:func:`facing`). A point's barrier against the polygon is the sum over the edges minus the
+    sum over the vertices, so a point whose closest point is a vertex (both edges clamp to it)
+    counts it once. Pairs per body segment, ``n`` each: the segment's end ``pa`` against every
+    edge, ``pb`` against every edge (weight ``L / 4`` projected), ``pa`` against every vertex,
+    ``pb`` against every vertex (the subtracted duplicates of both quadratures: ``-L / 4`` and
+    ``-A / 4`` projected, ``A`` the vertex's half-edges), then every vertex against the
+    segment (``A / 2`` projected). Distances are unsigned point-segment distances with the
+    clamped parameter. A body node where more than two boundary segments meet (a pinch of the
+    staircase boundary) is counted once per pair of them.
 
     Attributes:
       vertices: ``[n_vertices, 2]`` (mm), the closed outline without repeating the first vertex.
@@ -206,27 +265,38 @@ class Polygon:
 
     @property
     def n_pairs(self) -> int:
-        return 3 * len(self.vertices)
+        return 5 * len(self.vertices)
 
     def _edges(self, dtype):
         v = jnp.asarray(self.vertices, dtype)
         return v, jnp.roll(v, -1, axis=0)
 
-    def _vertex_share(self):
-        e = np.linalg.norm(np.roll(self.vertices, -1, axis=0) - self.vertices, axis=1)
-        return 0.5 * (e + np.roll(e, 1))
-
     def sq_distances(self, pa, pb):
         a, b = self._edges(pa.dtype)
-        return jnp.concatenate([_vmap_ps(pa, a, b), _vmap_ps(pb, a, b), _vmap_ps_rev(a, pa, pb)])
+        return jnp.concatenate([_vmap_ps(pa, a, b), _vmap_ps(pb, a, b),
+                                jnp.sum((pa - a) ** 2, -1), jnp.sum((pb - a) ** 2, -1),
+                                _vmap_ps_rev(a, pa, pb)])
 
     def distances(self, pa, pb):
         return jnp.sqrt(self.sq_distances(pa, pb))
 
-    def weights(self, length):
+    def weights(self, pa, pb, length, dhat):
+        a, b = self._edges(pa.dtype)
+        _, normal = self.frames(pa, pb)
         n = len(self.vertices)
-        half = jnp.full((2 * n,), 0.5) * length
-        return jnp.concatenate([half, jnp.asarray(self._vertex_share(), half.dtype)])
+        e = pb - pa
+        body = jax.vmap(facing, (None, 0))(e, normal[:4 * n]) * (0.25 * length)  # [4n]
+        edge = b - a  # edge j runs from vertex j; vertex j's half-edges are j - 1 and j
+
+        def vertex_share(normals):  # [n] half-edges of each vertex projected, / 2
+            ahead = jax.vmap(facing)(edge, normals) * jnp.linalg.norm(edge, axis=1)
+            behind = jax.vmap(facing)(jnp.roll(edge, 1, axis=0), normals) * jnp.roll(
+                jnp.linalg.norm(edge, axis=1), 1)
+            return 0.25 * (ahead + behind)
+
+        dup_a = -body[2 * n:3 * n] - 0.5 * vertex_share(normal[2 * n:3 * n])
+        dup_b = -body[3 * n:4 * n] - 0.5 * vertex_share(normal[3 * n:4 * n])
+        return jnp.concatenate([body[:2 * n], dup_a, dup_b, vertex_share(normal[4 * n:])])
 
     def frames(self, pa, pb):
         a, b = self._edges(pa.dtype)
@@ -239,15 +309,17 @@ class Polygon:
 
         t_v = _vmap_param_rev(a, pa, pb)
         g_v = pa[None, :] + t_v[:, None] * (pb - pa)[None, :]
-        beta = jnp.concatenate([jnp.zeros(n, pa.dtype), jnp.ones(n, pa.dtype), t_v])
-        normal = jnp.concatenate([end_normals(pa), end_normals(pb), _vmap_unit(g_v - a)])
+        zeros, ones = jnp.zeros(n, pa.dtype), jnp.ones(n, pa.dtype)
+        beta = jnp.concatenate([zeros, ones, zeros, ones, t_v])
+        normal = jnp.concatenate([end_normals(pa), end_normals(pb), _vmap_unit(pa[None] - a),
+                                  _vmap_unit(pb[None] - a), _vmap_unit(g_v - a)])
         return beta, normal
 
     def motion_bound(self, da, db):
         n = len(self.vertices)
         la, lb = jnp.linalg.norm(da), jnp.linalg.norm(db)
-        return jnp.concatenate([jnp.full(n, la), jnp.full(n, lb),
-                                jnp.full(n, jnp.maximum(la, lb))])
+        return jnp.concatenate([jnp.full(n, la), jnp.full(n, lb), jnp.full(n, la),
+                                jnp.full(n, lb), jnp.full(n, jnp.maximum(la, lb))])
 
     @property
     def probes(self):

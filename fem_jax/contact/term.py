@@ -6,8 +6,10 @@ obstacle forms with them (:mod:`fem_jax.contact.obstacles`)::
     B(u) = kappa * sum_{s,k} w_sk b(d_sk(u)^2, dhat^2)                          (barrier)
     D(u) = sum_{s,k} mu_k lambda_sk f0(|T_sk . (g_sk(u) - g_sk(u_ref))|, eps_v)  (friction)
 
-``w_sk`` = pair weight (mm, from the rest boundary length) x out-of-plane thickness, so ``B``
-is a surface integral and forces converge under mesh refinement; ``b`` and ``f0`` are IPC's
+``w_sk`` = pair weight (mm: the rest boundary length the pair stands for, projected on the
+obstacle's tangent against the wall and the disc, see :mod:`fem_jax.contact.obstacles`) x
+out-of-plane thickness, so ``B`` is a surface integral that counts each length of the contact
+once and forces converge under mesh refinement; ``b`` and ``f0`` are IPC's
 barrier and mollifier (:mod:`fem_jax.contact.barrier`). Friction is *lagged*: the normal force
 ``lambda_sk = -kappa w_sk db/dd`` (N), the closest-point parameter ``beta_sk`` of the body point
 ``g_sk = (1 - beta) pa + beta pb`` and the tangent ``T_sk`` are frozen at a lagged state and
@@ -251,9 +253,6 @@ class ContactTerm:
         x = jnp.asarray(self.element_coords, ue.dtype)[element] + ue.reshape(4, 2)
         return x[local[0]], x[local[1]]
 
-    def _concat(self, method, *args):
-        return jnp.concatenate([getattr(o, method)(*args) for o in self.model.obstacles])
-
     def _in_frames(self, pa, pb, poses):
         """``[(obstacle, pa, pb), ...]``: the segment's end points in each obstacle's frame."""
         return [(o, self._to_frame(i, pa, poses), self._to_frame(i, pb, poses))
@@ -269,13 +268,18 @@ class ContactTerm:
         pa, pb = self._endpoints(ue, element, local)
         xh = self.dhat ** 2
         x = jnp.where(mask, self._per_obstacle("sq_distances", pa, pb, poses), xh)
-        w = self._concat("weights", length) * self.thickness
+        w = self._weights(pa, pb, length, poses)
         e = kappa * jnp.sum(w * barrier(x, xh))
         if self.model.frictional:
             y = jnp.abs(self._slip(ue, ue_ref, element, local, beta, tang, poses, poses_ref))
             mu = jnp.asarray(self.pair_mu, ue.dtype)
             e = e + jnp.sum(jnp.where(mask, mu * lam, 0.0) * friction_f0(y, self.eps_v))
         return e
+
+    def _weights(self, pa, pb, length, poses):
+        """Pair weights ``w_sk`` (mm^2: quadrature length x thickness) of one segment ``[K]``."""
+        return jnp.concatenate([o.weights(qa, qb, length, self.dhat) for o, qa, qb
+                                in self._in_frames(pa, pb, poses)]) * self.thickness
 
     def _slip(self, ue, ue_ref, element, local, beta, tang, poses, poses_ref):
         """Tangential displacement (mm) of each pair's body point relative to its obstacle
@@ -446,7 +450,7 @@ class ContactTerm:
             pa, pb = self._endpoints(ue_s, element, local)
             xh = self.dhat ** 2
             x = jnp.where(mask, self._per_obstacle("sq_distances", pa, pb, poses), xh)
-            w = self._concat("weights", length) * self.thickness
+            w = self._weights(pa, pb, length, poses)
             lam = -c["kappa"] * w * _dbarrier_dx(x, xh) * 2.0 * jnp.sqrt(x)
             beta, normal = self._frames(pa, pb, poses)
             return x, jnp.where(mask, lam, 0.0), beta, normal
@@ -456,6 +460,26 @@ class ContactTerm:
     def _frames(self, pa, pb, poses):
         parts = [o.frames(qa, qb) for o, qa, qb in self._in_frames(pa, pb, poses)]
         return (jnp.concatenate([p[0] for p in parts]), jnp.concatenate([p[1] for p in parts]))
+
+    def pair_pressures(self, u, c):
+        """Every pair's barrier pressure at ``u``: ``(point [cap, K, 2], pressure [cap, K],
+        weight [cap, K])``: the pair's body point (mm, world frame at ``u``), its normal force
+        over its weight (MPa) and the weight ``w_sk`` (mm^2); pressure and weight are 0 for
+        unused slots and pairs of zero weight."""
+        ue, _ = self._per_segment(u, c)
+        poses = self._poses(u)
+
+        def one(ue_s, element, local, length):
+            pa, pb = self._endpoints(ue_s, element, local)
+            beta, _ = self._frames(pa, pb, poses)
+            return (pa[None] + beta[:, None] * (pb - pa)[None],
+                    self._weights(pa, pb, length, poses))
+
+        point, weight = jax.vmap(one)(ue, c["element"], c["local"], c["length"])
+        weight = jnp.where(c["mask"][:, None], weight, 0.0)
+        lam = self.normal_forces(u, c)
+        pressure = jnp.where(weight > 0, lam / jnp.where(weight > 0, weight, 1.0), 0.0)
+        return point, pressure, weight
 
     def normal_forces(self, u, c):
         """Normal force magnitude of every pair at ``u`` (N), ``[cap, K]``."""
@@ -477,11 +501,18 @@ class ContactTerm:
 
     def initial_kappa(self, grad_energy, grad_barrier, free):
         """``argmin_kappa |g_E + kappa g_B|`` on the free DOFs, clamped to ``[kappa_min, 100
-        kappa_min]`` (``kappa_min`` where there is no contact)."""
+        kappa_min]``; ``kappa_min`` where there is no contact, or where even ``100 kappa_min``
+        would give the barrier no force that matters (below 1e-3 of an element's length at
+        the contact pressure, ``1e-6 E h`` per unit thickness): a pair at ``dhat`` up to
+        rounding has a gradient of 1e-30 and the ratio would be the rounding noise of
+        ``g_E``."""
         ge, gb = jnp.where(free, grad_energy, 0.0), jnp.where(free, grad_barrier, 0.0)
         den = jnp.dot(gb, gb)
+        h = min(self.mesh.hx, self.mesh.hy)
+        negligible = 1e-3 * self.contact_pressure * h * self.thickness
+        touching = 100.0 * self.kappa_min * jnp.max(jnp.abs(gb)) > negligible
         k = -jnp.dot(gb, ge) / jnp.where(den > 0, den, 1.0)
-        k = jnp.where(den > 0, k, self.kappa_min)
+        k = jnp.where(touching, k, self.kappa_min)
         return jnp.clip(k, self.kappa_min, 100.0 * self.kappa_min)
 
     def update_kappa(self, kappa, d_min, d_min_prev):
@@ -562,7 +593,11 @@ class ContactTerm:
         angle = self._pair_angles(poses)
         normal = _rotate(normal, angle[None, :])  # world frame
         obj = jnp.asarray(self.pair_object)
-        f_n = -jnp.sum(jnp.where(obj[None, :, None], lam_now[..., None] * normal, 0.0), (0, 1))
+        # minus the barrier's derivative under a translation of the objects, i.e. its gradient
+        # summed over the body's nodes (it depends on relative positions only); with weights
+        # that follow the configuration this is more than the pairs' sum of lambda n
+        g = jax.grad(self._barrier_of)(u, c, obj)[: self.mesh.n_dofs]
+        f_n = jnp.sum(g.reshape(-1, 2), axis=0)
         f_t = jnp.zeros(2, u.dtype)
         if self.model.frictional:
             ue, ur = self._per_segment(u, c)
@@ -576,6 +611,21 @@ class ContactTerm:
         return {"force_normal": f_n, "force_tangential": f_t,
                 "length": self.contact_length(u, c, lam_now, normal),
                 "min_distance": self.min_distance(u, c)}
+
+    def _barrier_of(self, u, c, pairs):
+        """The barrier (N mm) of the pairs flagged in ``pairs`` (bool ``[K]``)."""
+        ue, _ = self._per_segment(u, c)
+        poses = self._poses(u)
+        xh = self.dhat ** 2
+
+        def one(ue_s, element, local, length, mask):
+            pa, pb = self._endpoints(ue_s, element, local)
+            x = jnp.where(mask, self._per_obstacle("sq_distances", pa, pb, poses), xh)
+            w = self._weights(pa, pb, length, poses)
+            return jnp.sum(jnp.where(pairs, w * barrier(x, xh), 0.0))
+
+        per = jax.vmap(one)(ue, c["element"], c["local"], c["length"], c["mask"])
+        return c["kappa"] * jnp.sum(per)
 
     def contact_length(self, u, c, lam, normal):
         """Length (mm) of body boundary in contact with the reported objects.

@@ -1,5 +1,7 @@
 """Contact in the simulator: effects, statuses, friction law, Hertz, intersection-free steps."""
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -214,35 +216,102 @@ def test_extrapolated_start_gives_the_predictor_states_in_fewer_iterations():
     assert its_fast[0] == its_plain[0]
 
 
-def _hertz(h, R=20.0, W=8.0, H=5.0, delta=0.06, n=4):
-    """A half block (symmetry at x = 0) lifted by ``delta`` into a rigid disc of radius ``R``:
-    measured and Hertz contact half-width ``(a, a_hertz)``, plane strain, rigid indenter."""
-    mesh = StructuredMesh(int(round(W / h)), int(round(H / h)), W, H)
-    disc = Disc((0.0, H + R + 0.05 * h), R)
+@functools.cache
+def _hertz(h, full=False, dhat_rel=0.1, R=20.0, W=8.0, H=5.0, delta=0.06, n=4):
+    """A block lifted by ``delta`` into a rigid disc of radius ``R`` (plane strain, rigid
+    indenter): the half model (symmetry edge at x = 0, a mesh edge whose top corner node is
+    under the disc's centre) or the full block (``2 W`` wide, centre over its middle node).
+    Returns the force per unit length ``P`` (both halves), the measured and Hertz contact
+    half-widths ``a, a_hertz``, Hertz's peak ``p0``, and the pairs that carry load (pressed,
+    weight at least 1 % of an element's length): ``x`` (mm from the centre), ``pressure``
+    (MPa), ``weight`` (mm^2) and whether their segment counts as in contact."""
+    nx, ny = int(round(W / h)), int(round(H / h))
+    mesh = StructuredMesh(2 * nx, ny, 2 * W, H, x0=-W) if full else StructuredMesh(nx, ny, W, H)
+    model = ContactModel((Disc((0.0, H + R + 0.05 * h), R),), dhat_rel=dhat_rel)
     bottom, left = mesh.edge_nodes("bottom"), mesh.edge_nodes("left")
     dirichlet = np.zeros(mesh.n_dofs, bool)
-    dirichlet[2 * bottom] = dirichlet[2 * bottom + 1] = dirichlet[2 * left] = True
+    dirichlet[2 * bottom] = dirichlet[2 * bottom + 1] = True
+    if not full:
+        dirichlet[2 * left] = True
     pad = np.full(mesh.n_dofs, -1, np.int32)
     pad[2 * bottom] = pad[2 * bottom + 1] = 0
     path = np.zeros((n, mesh.n_dofs))
     path[:, 2 * bottom + 1] = np.linspace(0, delta, n + 1)[1:, None]
-    sim = make_simulator(Scene(mesh, dirichlet, pad, 1, MAT, contact=ContactModel((disc,))))
-    hist = jax.jit(sim)(jnp.ones(mesh.shape), jnp.asarray(path))
+    rho = jnp.ones(mesh.shape)
+    sim = make_simulator(Scene(mesh, dirichlet, pad, 1, MAT, contact=model))
+    hist = jax.jit(sim)(rho, jnp.asarray(path))
     assert int(hist.status) == NewtonStatus.CONVERGED
     assert np.all(np.asarray(hist.contact.min_distance) > 0)
-    p = 2.0 * float(hist.contact.force_normal[-1, 1])  # N per mm, both halves
-    np.testing.assert_allclose(p, 2.0 * float(hist.reactions[-1, 0, 1]), rtol=1e-6)
+    halves = 1.0 if full else 2.0
+    p = halves * float(hist.contact.force_normal[-1, 1])  # N per mm, both halves
+    np.testing.assert_allclose(p, halves * float(hist.reactions[-1, 0, 1]), rtol=1e-6)
     e_star = MAT.E / (1.0 - MAT.nu ** 2)
-    return float(hist.contact.length[-1]), np.sqrt(4.0 * p * R / (np.pi * e_star))
+    a_hertz = np.sqrt(4.0 * p * R / (np.pi * e_star))
+    term = ContactTerm.create(mesh, model, MAT)
+    surf = staircase_surface(mesh, rho, term.capacity)
+    k = term.n_pairs
+    c = {"element": surf.element, "local": surf.local, "length": surf.length,
+         "mask": surf.mask, "kappa": hist.contact.kappa[-1], "lam": jnp.zeros((term.capacity, k)),
+         "beta": jnp.zeros((term.capacity, k)), "tangent": jnp.zeros((term.capacity, k, 2)),
+         "u_ref": jnp.zeros(mesh.n_dofs)}
+    point, pressure, weight = (np.asarray(v) for v in term.pair_pressures(hist.u, c))
+    segment_on = np.asarray(pressure.max(axis=1) > term.contact_pressure)  # per segment
+    on = (pressure > 0) & (weight > 0.01 * h * MAT.thickness)
+    return {"P": p, "a": float(hist.contact.length[-1]) / (2.0 if full else 1.0),
+            "a_hertz": a_hertz, "p0": 2.0 * p / (np.pi * a_hertz), "x": point[on][:, 0],
+            "pressure": pressure[on], "weight_on": float(weight[segment_on].sum()),
+            "length": float(hist.contact.length[-1])}
 
 
 def test_hertz_contact_width_converges():
     """Contact half-width of a rigid cylinder on an elastic block against Hertz: the error
-    falls under refinement (measured +27% at h = 0.4 mm, +19% at 0.2, +5% at 0.1: the
+    falls under refinement (measured +29% at h = 0.4 mm, +19% at 0.2, +5% at 0.1: the
     barrier's reach dhat = 0.1 h smears the contact edge; the fine-mesh table is in
     docs/contact.md)."""
-    errs = [a / a_h - 1.0 for a, a_h in (_hertz(0.4), _hertz(0.2))]
+    errs = [r["a"] / r["a_hertz"] - 1.0 for r in (_hertz(0.4), _hertz(0.2))]
     assert 0 < errs[1] < 0.25 and errs[1] < 0.8 * errs[0], errs
+
+
+@pytest.mark.parametrize("gap", [1.0, 1.0 - 1e-9, 0.999, 0.5])
+def test_initial_kappa_ignores_a_barrier_gradient_of_rounding_size(gap):
+    """IPC's start stiffness ``argmin |g_E + kappa g_B|``: a pair at dhat up to rounding (the
+    Hertz half block's corner node at rest) has a barrier gradient near 1e-32, and the ratio
+    with ``g_E``'s rounding noise would be any kappa up to 100 kappa_min; it is kappa_min.
+    Where the barrier is really engaged the rule balances the forces."""
+    mesh = StructuredMesh(20, 10, 2.0, 1.0)
+    h = mesh.hx
+    model = ContactModel((Disc((0.0, 1.0 + 20.0 + gap * 0.05 * h), 20.0),), dhat_rel=0.05)
+    term = ContactTerm.create(mesh, model, MAT)
+    surf = staircase_surface(mesh, jnp.ones(mesh.shape), term.capacity)
+    cap, k = term.capacity, term.n_pairs
+    c = {"element": surf.element, "local": surf.local, "length": surf.length, "mask": surf.mask,
+         "kappa": jnp.asarray(1.0), "lam": jnp.zeros((cap, k)), "beta": jnp.zeros((cap, k)),
+         "tangent": jnp.zeros((cap, k, 2)), "u_ref": jnp.zeros(mesh.n_dofs)}
+    g_b = term.barrier_gradient(jnp.zeros(mesh.n_dofs), {"contact": c})
+    free = jnp.ones(mesh.n_dofs, bool)
+    noise = 1e-16 * np.random.default_rng(0).normal(size=mesh.n_dofs)
+    engaged = gap <= 0.999  # a pair 1e-3 dhat inside dhat already pushes
+    kappa = float(term.initial_kappa(jnp.asarray(noise) - 30.0 * term.kappa_min * g_b, g_b, free))
+    np.testing.assert_allclose(kappa, 30.0 * term.kappa_min if engaged else term.kappa_min,
+                               rtol=1e-6)
+
+
+@pytest.mark.parametrize("full", [False, True], ids=["half model", "full block"])
+def test_hertz_pressure_profile(full):
+    """Every pair that carries load at |x| <= 0.6 a, the corner node on the symmetry edge
+    included, presses within 2 % of Hertz's profile ``p0 sqrt(1 - x^2 / a^2)`` (a, p0 from the
+    measured force; measured 0.9 % at h = 0.2 mm, dhat = 0.05 h, where the old weighting read
+    0.52-0.95 of p0 from the symmetry edge outwards), the largest within 2 % of p0, and the
+    pairs' weights over the segments in contact add up to the contact length (to the
+    segments' stretch)."""
+    r = _hertz(0.2, full, dhat_rel=0.05)
+    x, p = r["x"], r["pressure"]
+    inner = np.abs(x) <= 0.6 * r["a_hertz"]
+    assert np.sum(inner) >= (10 if full else 5)
+    ref = r["p0"] * np.sqrt(1.0 - (x[inner] / r["a_hertz"]) ** 2)
+    np.testing.assert_allclose(p[inner], ref, rtol=0.02)
+    np.testing.assert_allclose(p.max(), r["p0"], rtol=0.02)
+    np.testing.assert_allclose(r["weight_on"], r["length"], rtol=0.01)
 
 
 def test_step_filter_prevents_tunnelling():

@@ -2,8 +2,9 @@
 
 ipctk in 2D (defaults) sums ``kappa b(d^2, dhat^2)`` over every (vertex, edge not holding it)
 pair with the clamped segment parameter; with ``use_area_weighting`` each pair carries half
-the vertex's area ``A(v) = sum of incident rest lengths / 2``. Our pairs weigh ``A(v)`` (the
-surface integral), so our term equals twice ipctk's area-weighted potential.
+the vertex's area ``A(v) = sum of incident rest lengths / 2``, and its improved max
+approximator subtracts the vertex-vertex duplicates (Convergent IPC). That is our polygon's
+barrier where every weight's projection on the contact tangent (``facing``) is set to 1.
 """
 
 import ipctk
@@ -18,6 +19,7 @@ from fem_jax.contact import (
     Polygon,
     barrier,
     friction_f0,
+    obstacles,
     point_segment_sq_distance,
     staircase_surface,
 )
@@ -113,36 +115,41 @@ def _dense(mesh, ke):
 
 
 @pytest.mark.parametrize("seed", range(3))
-def test_contact_term_matches_ipctk_area_weighted(seed):
-    """The term itself (staircase boundary of a block, polygon obstacle): energy, gradient and
-    assembled element Hessians are twice ipctk's area-weighted barrier potential."""
+def test_contact_term_matches_ipctk_convergent(seed, monkeypatch):
+    """The term itself (staircase boundary of a block, polygon obstacle), every weight's
+    projection on the contact tangent set to 1: energy, gradient and assembled element
+    Hessians equal ipctk's area-weighted potential with the improved max approximator."""
+    monkeypatch.setattr(obstacles, "facing", lambda e, normal: jnp.ones((), e.dtype))
     mesh, term, c, u, nodes, V, V_rest, E = _block_against_polygon(seed)
     kappa, dhat = 2.5, term.dhat
     cm = ipctk.CollisionMesh(V_rest, E)
     C = ipctk.NormalCollisions()
     C.use_area_weighting = True
+    C.collision_set_type = ipctk.NormalCollisions.CollisionSetType.IMPROVED_MAX_APPROX
     C.build(cm, V, dhat)
     assert len(C) >= 3  # real contact, and no self pair of the block or polygon within dhat
+    assert len(C.vv_collisions) > 0  # duplicates subtracted
     B = ipctk.BarrierPotential(dhat, kappa)
     data = {"contact": c}
     uj = jnp.asarray(u)
-    np.testing.assert_allclose(float(jax.jit(term.energy)(uj, data)), 2 * B(C, cm, V),
-                               rtol=1e-8)
+    np.testing.assert_allclose(float(jax.jit(term.energy)(uj, data)), B(C, cm, V), rtol=1e-8)
     g = np.asarray(jax.jit(jax.grad(term.energy))(uj, data)).reshape(-1, 2)
-    g_ref = 2 * B.gradient(C, cm, V).reshape(-1, 2)
+    g_ref = B.gradient(C, cm, V).reshape(-1, 2)
     np.testing.assert_allclose(g[nodes], g_ref[: len(nodes)], rtol=1e-8,
                                atol=1e-8 * np.abs(g_ref).max())
     K = _dense(mesh, np.asarray(jax.jit(term.element_hessians)(uj, data)))
     dofs = np.stack([2 * nodes, 2 * nodes + 1], 1).reshape(-1)
-    H_ref = 2 * B.hessian(C, cm, V).toarray()[: 2 * len(nodes), : 2 * len(nodes)]
+    H_ref = B.hessian(C, cm, V).toarray()[: 2 * len(nodes), : 2 * len(nodes)]
     np.testing.assert_allclose(K[np.ix_(dofs, dofs)], H_ref, rtol=1e-8,
                                atol=1e-8 * np.abs(H_ref).max())
 
 
 @pytest.mark.parametrize("seed", range(3))
-def test_friction_potential_matches_ipctk(seed):
+def test_friction_potential_matches_ipctk(seed, monkeypatch):
     """Lagged friction (normal forces, closest points and tangents frozen at ``u_ref``) against
-    ipctk's FrictionPotential with displacements as velocities (dt = 1): value and gradient."""
+    ipctk's FrictionPotential with displacements as velocities (dt = 1), on the convergent
+    normal collisions as above: value and gradient."""
+    monkeypatch.setattr(obstacles, "facing", lambda e, normal: jnp.ones((), e.dtype))
     mesh, term, c, u_lag, nodes, V_lag, V_rest, E = _block_against_polygon(seed)
     kappa, dhat, mu = 2.5, term.dhat, 0.5
     rng = np.random.default_rng(10 + seed)
@@ -150,6 +157,7 @@ def test_friction_potential_matches_ipctk(seed):
     cm = ipctk.CollisionMesh(V_rest, E)
     C = ipctk.NormalCollisions()
     C.use_area_weighting = True
+    C.collision_set_type = ipctk.NormalCollisions.CollisionSetType.IMPROVED_MAX_APPROX
     C.build(cm, V_lag, dhat)
     TC = ipctk.TangentialCollisions()
     TC.build(cm, V_lag, C, ipctk.BarrierPotential(dhat, kappa), mu)
@@ -165,9 +173,9 @@ def test_friction_potential_matches_ipctk(seed):
             uu, {"contact": dict(c, lam=jnp.zeros_like(lam))})
 
     assert len(TC) >= 3 and float(jnp.max(lam)) > 0
-    np.testing.assert_allclose(float(jax.jit(friction)(u)), 2 * F(TC, cm, U), rtol=1e-8)
+    np.testing.assert_allclose(float(jax.jit(friction)(u)), F(TC, cm, U), rtol=1e-8)
     g = np.asarray(jax.jit(jax.grad(friction))(u)).reshape(-1, 2)[nodes]
-    g_ref = 2 * F.gradient(TC, cm, U).reshape(-1, 2)[: len(nodes)]
+    g_ref = F.gradient(TC, cm, U).reshape(-1, 2)[: len(nodes)]
     np.testing.assert_allclose(g, g_ref, rtol=1e-7, atol=1e-8 * np.abs(g_ref).max())
     # The mollifier itself: f0 is C1 at eps and f0(0) = eps / 3.
     eps = 0.3
