@@ -48,10 +48,12 @@ SCRIPT = textwrap.dedent("""
     skipped = (np.asarray(one.extras["status"]) == NewtonStatus.NOT_SIMULATED).all(1)
     assert np.array_equal(cost == 0, skipped) and skipped.any() and cost[2] == cost[5] > 0
     for run in (two, dealt):
-        for a, b in ((one.objectives, run.objectives), (one.constraints, run.constraints),
-                     (one.extras["status"], run.extras["status"]),
+        for a, b in ((one.extras["status"], run.extras["status"]),
                      (one.extras["histories"]["f1"]["t"], run.extras["histories"]["f1"]["t"])):
             assert np.array_equal(np.asarray(a), np.asarray(b)), (a, b)
+        # values to rounding: the batch dealt by cost is another compiled program
+        for a, b in ((one.objectives, run.objectives), (one.constraints, run.constraints)):
+            np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-12, atol=1e-12)
     # dealing by cost is a permutation and its inverse, whatever the costs and the padding
     for size in (1, 2, 5, 8):
         x = jnp.arange(size * 3.0).reshape(size, 3)
