@@ -158,6 +158,7 @@ class Disc:
     inside comes to the disc, from 0 (no closer: a face beside or along a large disc, a
     corner) to 1 at ``dhat`` closer (a small disc between two nodes). The weights are
     continuous with a continuous derivative as the closest point moves.
+
     Attributes:
       centre: ``(x, y)`` (mm). radius: (mm, > 0). mu: friction coefficient.
       is_object: whether forces on it are reported as the object's (default True).

@@ -464,8 +464,9 @@ class ContactTerm:
     def pair_pressures(self, u, c):
         """Every pair's barrier pressure at ``u``: ``(point [cap, K, 2], pressure [cap, K],
         weight [cap, K])``: the pair's body point (mm, world frame at ``u``), its normal force
-        over its weight (MPa) and the weight ``w_sk`` (mm^2); pressure and weight are 0 for
-        unused slots and pairs of zero weight."""
+        over its weight (MPa) and the weight ``w_sk`` (mm^2); the weight is 0 for unused
+        slots and the pressure 0 where the weight is not positive (a polygon's subtracted
+        duplicates)."""
         ue, _ = self._per_segment(u, c)
         poses = self._poses(u)
 
