@@ -614,14 +614,17 @@ class ContactTerm:
                 "min_distance": self.min_distance(u, c)}
 
     def _barrier_of(self, u, c, pairs):
-        """The barrier (N mm) of the pairs flagged in ``pairs`` (bool ``[K]``)."""
+        """The barrier (N mm) of the pairs flagged in ``pairs`` (bool ``[K]``), penetrating
+        pairs left out."""
         ue, _ = self._per_segment(u, c)
         poses = self._poses(u)
         xh = self.dhat ** 2
 
         def one(ue_s, element, local, length, mask):
             pa, pb = self._endpoints(ue_s, element, local)
-            x = jnp.where(mask, self._per_obstacle("sq_distances", pa, pb, poses), xh)
+            x = self._per_obstacle("sq_distances", pa, pb, poses)
+            # a penetrating pair (a refused start) gives no force, as its lambda is 0
+            x = jnp.where(mask & (x > 0), x, xh)
             w = self._weights(pa, pb, length, poses)
             return jnp.sum(jnp.where(pairs, w * barrier(x, xh), 0.0))
 
