@@ -131,7 +131,7 @@ class OnBody:
 
         if isinstance(ke, CoupledHessian):  # a term coupling elements of this body
             return CoupledHessian(place(ke.elements), place(ke.contact), ke.pairs,
-                                  ke.pair_dofs + d0)
+                                  ke.pair_dofs + d0, place(ke.contact_psd), ke.pairs_psd)
         return place(ke)
 
     def max_step(self, u, du, data):

@@ -137,9 +137,10 @@ def _all_finite(tree):
 
 
 def _project(ke, project):
-    """Element-wise PSD projection where ``project`` (a :class:`CoupledHessian`'s contact
-    blocks are PSD already and stay as they are)."""
+    """Element-wise PSD projection where ``project`` (a :class:`CoupledHessian`'s coupling
+    blocks: their per-pair projections)."""
     if isinstance(ke, CoupledHessian):
+        ke = ke.projected(project)
         return ke._replace(elements=lax.cond(project, project_psd, lambda m: m, ke.elements))
     return lax.cond(project, project_psd, lambda m: m, ke)
 

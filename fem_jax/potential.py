@@ -23,7 +23,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-__all__ = ["IncrementalPotential", "LoadTerm", "InertiaTerm", "CoupledHessian"]
+__all__ = ["IncrementalPotential", "LoadTerm", "InertiaTerm", "CoupledHessian",
+           "coupling_hessian"]
 
 
 class CoupledHessian(NamedTuple):
@@ -33,16 +34,46 @@ class CoupledHessian(NamedTuple):
 
     Attributes:
       elements: ``[n_el, 8, 8]`` element matrices that Newton may project to PSD.
-      contact: ``[n_el, 8, 8]`` element-diagonal blocks of the coupling terms, already
-        positive semi-definite together with ``pairs`` (never projected again).
-      pairs: ``[n_pairs, 16, 16]`` off-diagonal coupling blocks (zero 8x8 diagonal blocks).
+      contact: ``[n_el, 8, 8]`` element-diagonal blocks of the coupling terms (exact).
+      pairs: ``[n_pairs, 16, 16]`` off-diagonal coupling blocks (zero 8x8 diagonal blocks;
+        exact).
       pair_dofs: int ``[n_pairs, 16]`` DOFs of each coupling block.
+      contact_psd, pairs_psd: the same blocks from each coupling term projected to positive
+        semi-definite (per pair, as IPC does): Newton's fallback where the exact tangent is not
+        positive definite. Newton starts from the exact blocks because the projected ones
+        converge only linearly where a pair's Hessian has negative curvature (an object
+        sliding along the body: 0.88 per iteration measured, docs/benchmarks.md).
     """
 
     elements: jax.Array
     contact: jax.Array
     pairs: jax.Array
     pair_dofs: jax.Array
+    contact_psd: jax.Array
+    pairs_psd: jax.Array
+
+    def projected(self, project=True) -> CoupledHessian:
+        """The coupling blocks projected to PSD where ``project`` (bool, traced or not);
+        ``elements`` as they are."""
+        return self._replace(contact=jnp.where(project, self.contact_psd, self.contact),
+                             pairs=jnp.where(project, self.pairs_psd, self.pairs))
+
+
+def coupling_hessian(h, h_psd, element_a, element_b, pair_dofs, n_elements) -> CoupledHessian:
+    """:class:`CoupledHessian` of pairs of elements from their Hessians ``h [P, 16, 16]``
+    (exact) and ``h_psd`` (projected), in the DOF order ``pair_dofs [P, 16]`` of elements
+    ``element_a [P]`` then ``element_b [P]`` (of ``n_elements``): the 8 x 8 diagonal blocks go
+    to the element blocks, the rest stays in the pairs."""
+
+    def split(m):
+        contact = jnp.zeros((n_elements, 8, 8), m.dtype)
+        contact = contact.at[element_a].add(m[:, :8, :8]).at[element_b].add(m[:, 8:, 8:])
+        return contact, m.at[:, :8, :8].set(0.0).at[:, 8:, 8:].set(0.0)
+
+    contact, pairs = split(h)
+    contact_psd, pairs_psd = split(h_psd)
+    return CoupledHessian(jnp.zeros((n_elements, 8, 8), h.dtype), contact, pairs, pair_dofs,
+                          contact_psd, pairs_psd)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -116,7 +147,9 @@ class IncrementalPotential:
         return CoupledHessian(elements + sum(c.elements for c in coupled),
                               sum(c.contact for c in coupled),
                               jnp.concatenate([c.pairs for c in coupled]),
-                              jnp.concatenate([c.pair_dofs for c in coupled]))
+                              jnp.concatenate([c.pair_dofs for c in coupled]),
+                              sum(c.contact_psd for c in coupled),
+                              jnp.concatenate([c.pairs_psd for c in coupled]))
 
     def max_step(self, u, du, data):
         """Largest admissible step in (0, 1] along ``du`` over all terms with a filter."""

@@ -18,7 +18,8 @@ element folded flat to come within ``dhat``), so the resolution of self-contact 
 element: material may overlap inside the corner cell of a staircase corner, nowhere else.
 
 Every pair couples two elements, so the Hessian is a :class:`~fem_jax.potential.CoupledHessian`
-(16 x 16 blocks, projected to PSD per pair) and the body is solved by
+(16 x 16 blocks, exact, with their per-pair PSD projections for Newton's fallback) and the
+body is solved by
 :func:`fem_jax.coupled.coupled_solve`.
 """
 
@@ -34,7 +35,7 @@ from fem_jax.contact.barrier import barrier, segment_pair_sq_distances
 from fem_jax.contact.term import _additive_ccd
 from fem_jax.hyperelastic import project_psd
 from fem_jax.mesh import StructuredMesh
-from fem_jax.potential import CoupledHessian
+from fem_jax.potential import coupling_hessian
 
 __all__ = ["SelfContactTerm"]
 
@@ -156,9 +157,9 @@ class SelfContactTerm:
         return jnp.sum(self._pair_energy(pa[i], pb[i], pa[j], pb[j], c["length"][i],
                                          c["length"][j], valid, c["kappa"]))
 
-    def element_hessians(self, u, data, project=True):
-        """:class:`CoupledHessian` of the candidate pairs (PSD per pair unless ``project`` is
-        false)."""
+    def element_hessians(self, u, data):
+        """:class:`CoupledHessian` of the candidate pairs (exact, and projected to PSD per
+        pair)."""
         c = data["contact"]
         _, _, i, j, valid, _, _ = self._near(u, c)
         ed = jnp.asarray(self.mesh.element_dofs)[c["element"]]
@@ -175,13 +176,8 @@ class SelfContactTerm:
         h = jax.vmap(jax.hessian(pair))(u[dofs], ei, c["local"][i], ej, c["local"][j],
                                         c["length"][i], c["length"][j], valid)
         h = jnp.where(valid[:, None, None], h, 0.0)
-        if project:
-            h = project_psd(h)
         n_el = self.mesh.n_elements
-        contact = jnp.zeros((n_el, 8, 8), u.dtype).at[ei].add(h[:, :8, :8]).at[ej].add(
-            h[:, 8:, 8:])
-        pairs = h.at[:, :8, :8].set(0.0).at[:, 8:, 8:].set(0.0)
-        return CoupledHessian(jnp.zeros((n_el, 8, 8), u.dtype), contact, pairs, dofs)
+        return coupling_hessian(h, project_psd(h), ei, ej, dofs, n_el)
 
     def max_step(self, u, du, data):
         """Additive CCD on the pairs whose boxes swept over the step overlap; the step is

@@ -16,8 +16,9 @@ Pairs that carry energy (within ``dhat``, or holding lagged friction) are found 
 evaluation without computing every pair's distance: a box test over all segment pairs (bounding
 boxes grown by ``dhat``) compacted into ``_BOX_SLOTS x pair_capacity`` slots, then the exact
 test on those, compacted into ``pair_capacity`` slots. Energy, gradient and the Hessians (16 x
-16, projected to PSD, as IPC does) run over those pairs, so they are exact unless more pairs
-carry energy than there are slots (``overflow`` counts them; the simulator reports a step that
+16, exact, and projected to PSD per pair as IPC does for Newton's fallback: see
+:class:`~fem_jax.potential.CoupledHessian`) run over those pairs, so they are exact unless more
+pairs carry energy than there are slots (``overflow`` counts them; the simulator reports a step that
 ends with any as ``CAPACITY_EXCEEDED``). The step filter runs additive CCD on the pairs whose
 boxes swept over the step overlap (the step halved until they fit).
 """
@@ -37,7 +38,7 @@ from fem_jax.contact.term import _additive_ccd, _dbarrier_dx
 from fem_jax.hyperelastic import project_psd
 from fem_jax.materials import Material
 from fem_jax.mesh import StructuredMesh
-from fem_jax.potential import CoupledHessian
+from fem_jax.potential import coupling_hessian
 
 __all__ = ["SoftDisc", "SoftContactTerm"]
 
@@ -315,20 +316,18 @@ class SoftContactTerm:
 
         def hessians(n):  # the first n slots (the active pairs come first), zeros after
             h = jax.vmap(jax.hessian(pair))(*(a[:n] for a in args))
-            h = project_psd(jnp.where(active[:n, None, None], h, 0.0))
-            return jnp.concatenate([h, jnp.zeros((self.pair_capacity - n, 16, 16), h.dtype)])
+            h = jnp.where(active[:n, None, None], h, 0.0)
+            zeros = jnp.zeros((self.pair_capacity - n, 16, 16), h.dtype)
+            return jnp.concatenate([h, zeros]), jnp.concatenate([project_psd(h), zeros])
 
         # A grasp has a few to a few dozen active pairs of the 256 slots: their Hessians
         # (and PSD projections) are computed in the first slots alone when they fit there.
         few = self._few_slots
-        h = jax.lax.cond(jnp.sum(active) <= few, lambda: hessians(few),
-                         lambda: hessians(self.pair_capacity))
+        h, h_psd = jax.lax.cond(jnp.sum(active) <= few, lambda: hessians(few),
+                                lambda: hessians(self.pair_capacity))
         n_el1 = self.body_mesh.n_elements
-        n_el = n_el1 + self.obj.mesh.n_elements
-        contact = jnp.zeros((n_el, 8, 8), u.dtype)
-        contact = contact.at[c["element"][i]].add(h[:, :8, :8]).at[n_el1 + eo].add(h[:, 8:, 8:])
-        pairs = h.at[:, :8, :8].set(0.0).at[:, 8:, 8:].set(0.0)
-        return CoupledHessian(jnp.zeros((n_el, 8, 8), u.dtype), contact, pairs, dofs)
+        return coupling_hessian(h, h_psd, c["element"][i], n_el1 + eo, dofs,
+                                n_el1 + self.obj.mesh.n_elements)
 
     @property
     def _few_slots(self) -> int:

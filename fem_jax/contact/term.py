@@ -345,8 +345,11 @@ class ContactTerm:
                 n_act <= cap, lambda: hessians(rows, jnp.arange(cap) < n_act)[1],
                 lambda: hessians(every, c["mask"])[1])
         hess, blocks = hessians(every, c["mask"])
-        return CoupledHessian(blocks, jnp.zeros_like(blocks),
-                              *self._pose_blocks(hess, c["element"], u.shape[0]))
+        pairs, dofs = self._pose_blocks(hess, c["element"], u.shape[0])
+        # The body-body blocks are element matrices (Newton projects them); the pose blocks
+        # couple the body to held poses and never enter a solve's free rows.
+        zeros = jnp.zeros_like(blocks)
+        return CoupledHessian(blocks, zeros, pairs, dofs, zeros, pairs)
 
     def _active_slots(self, n_slots: int) -> int:
         """Of ``n_slots`` segment slots, those whose Hessians are computed when no more are

@@ -119,8 +119,9 @@ def _coupled_system(seed, duplicate):
         blk[8:, 8:] = 0.0
         pairs.append(blk)
         dofs.append(np.concatenate([edofs[e1], edofs[e2]]))
-    hess = CoupledHessian(jnp.asarray(el), jnp.asarray(contact), jnp.asarray(np.stack(pairs)),
-                          jnp.asarray(np.stack(dofs), jnp.int32))
+    contact, pairs = jnp.asarray(contact), jnp.asarray(np.stack(pairs))
+    hess = CoupledHessian(jnp.asarray(el), contact, pairs, jnp.asarray(np.stack(dofs), jnp.int32),
+                          contact, pairs)  # PSD already: its projection is itself
     return system, hess
 
 

@@ -54,7 +54,7 @@ def _closing_slit_term(capacity=64):
     mesh, _ = _slit_block()
     model = ContactModel(FAR, dhat_rel=0.4, self_contact=True, self_capacity=capacity)
     term = SelfContactTerm.create(mesh, model, MAT)
-    hessian = jax.jit(lambda x, d: term.element_hessians(x, d, project=False))
+    hessian = jax.jit(lambda x, d: term.element_hessians(x, d))
     return term, jax.jit(term.energy), jax.jit(jax.grad(term.energy)), hessian, jax.jit(
         term.overflow)
 

@@ -195,3 +195,52 @@ def test_compacted_pairs_give_the_energy_of_all_pairs():
         alpha = float(max_step(u, du, data))
         assert 0 < alpha <= 1
         assert float(jnp.min(distances(u + alpha * du, data["contact"]))) > 0
+
+
+def _assembled(hess, edofs, n, exact=True):
+    """Dense matrix of a term's :class:`CoupledHessian` (its exact or its projected blocks)."""
+    contact, pairs = ((hess.contact, hess.pairs) if exact
+                      else (hess.contact_psd, hess.pairs_psd))
+    k = np.zeros((n, n))
+    el = np.asarray(hess.elements + contact)
+    for e in range(edofs.shape[0]):
+        k[np.ix_(edofs[e], edofs[e])] += el[e]
+    for p, dofs in zip(np.asarray(pairs), np.asarray(hess.pair_dofs), strict=True):
+        np.add.at(k, (dofs[:, None], dofs[None, :]), p)
+    return k
+
+
+@pytest.mark.parametrize("press", [0.005, 0.02, 0.03, 0.045])
+def test_soft_pair_hessians_are_exact_with_a_projected_fallback(press):
+    """A block lowered by ``press`` (its gap 0.025 mm, dhat 0.05 mm: pairs from just inside
+    dhat to close contact) onto a frictional soft disc and slid along it, lagged friction from
+    a state before: the assembled coupling blocks equal the autodiff Hessian of the contact
+    energy (Newton's first tangent; the projected ones alone converge linearly where a pair
+    has negative curvature), and the projected blocks, Newton's fallback, are positive
+    semi-definite and differ from them."""
+    mesh = StructuredMesh(16, 6, 8.0, 3.0, -4.0, 0.0)
+    disc = SoftDisc((0.0, -5.025), 5.0, SOFT, n_radial=8, mu=0.5)
+    layer = ContactLayer.create(mesh, ContactModel((FAR_WALL,), soft=disc), BODY)
+    term = layer.soft
+    n1, n2 = mesh.n_dofs, disc.mesh.n_dofs
+    rng = np.random.default_rng(1)
+    u = np.zeros(n1 + n2)
+    u[0:n1:2] = 0.05  # slid along the disc
+    u[1:n1:2] = -press + rng.normal(0.0, 0.002, n1 // 2)
+    u[n1:] = rng.normal(0.0, 0.002, n2)
+    u = jnp.asarray(u)
+    data = layer.init_data(jnp.ones(mesh.shape), jnp.zeros(n1 + n2), jnp.float64)[0]
+    data["contact"]["kappa"] = jnp.asarray(300.0)
+    data = layer.lagged(0.9 * u, data)
+    data["contact"]["u_ref"] = 0.5 * u
+    assert int(term._pairs(u, data)[3]) >= 2
+    hess = jax.jit(term.element_hessians)(u, data)
+    edofs = np.asarray(layer.system.element_dofs)
+    k_exact = _assembled(hess, edofs, n1 + n2)
+    k_ref = np.asarray(jax.jit(jax.hessian(term.energy))(u, data))
+    scale = np.abs(k_ref).max()
+    assert scale > 0
+    np.testing.assert_allclose(k_exact, k_ref, rtol=0, atol=1e-10 * scale)
+    k_psd = _assembled(hess, edofs, n1 + n2, exact=False)
+    assert np.linalg.eigvalsh(k_psd).min() >= -1e-10 * scale
+    assert np.abs(k_psd - k_exact).max() > 1e-6 * scale
