@@ -42,6 +42,7 @@ from pdns_jax.search.metrics import HypervolumeReference
 from pdns_jax.search.operators import GraphVariation, graph_variation
 from pdns_jax.search.refine import gradient_refiner
 from pdns_jax.tasks import make_task
+from pdns_jax.tasks.fidelity import FineEvaluation
 
 
 class Tracked(NamedTuple):
@@ -415,12 +416,17 @@ def _loop(config, task, engine, state, out, stop_after, interrupt, checkpoints, 
         logged = int(state.generation)
         writer.append_generation(logged, int(state.n_evals), record(state))
 
+    fine = FineEvaluation(config, evaluator) if config.fidelity.enabled else None
+    every = config.fidelity.reevaluate_every
     while int(state.generation) < total and not interrupt.requested:
         state = step(state)
         gen = int(state.generation)
         progress.update(state)
         if gen % config.run.log_every == 0 or gen == total:
             log(state)
+        if fine is not None and every and gen % every == 0:
+            # before the checkpoint: a resume from it never lacks this generation's rows
+            reevaluate(fine, state, writer, stages)
         if gen % config.run.checkpoint_every == 0 or gen == total:
             checkpoints.save(state, gen)
     progress.close()
@@ -432,21 +438,46 @@ def _loop(config, task, engine, state, out, stop_after, interrupt, checkpoints, 
               "continue with --resume", file=sys.stderr)
         raise KeyboardInterrupt
     if int(state.generation) >= config.budget.generations:
-        finish(task, state, writer, out, stages)
+        rows = None
+        if fine is not None:
+            done = writer.fidelity_generation == int(state.generation)
+            rows = writer.fidelity_rows() if done else reevaluate(fine, state, writer, stages)
+        finish(task, state, writer, out, stages, fine_rows=rows)
     return out
 
 
+def reevaluate(fine: FineEvaluation, state: EngineState, writer: ResultsWriter,
+               stages: Stages) -> dict:
+    """Simulate the state's front again on the fine mesh and append it to the results."""
+    n_front = int(np.asarray(front_mask(state)).sum())
+    k = min(n_front, fine.cap)
+    with stages(f"generation {int(state.generation)}: {k} of {n_front} front designs on the "
+                f"fine mesh ({fine.config.task.nelx} x {fine.config.task.nely})"):
+        rows = fine.front_rows(state)
+    writer.append_fidelity(int(state.generation), rows)
+    return rows
+
+
 def finish(task, state: EngineState, writer: ResultsWriter, out: Path,
-           stages: Stages | None = None) -> None:
-    """Write the final front (with density fields and the task's extras) and the plots."""
+           stages: Stages | None = None, fine_rows: dict | None = None) -> None:
+    """Write the final front (with density fields, the task's extras and, with ``fine_rows``
+    of its last re-evaluation, the fine mesh's objectives) and the plots."""
     stages = stages or Stages(False)
     front = np.nonzero(np.asarray(front_mask(state)))[0]
     rec = {k: v[front] for k, v in record(state).items()}
     pop = Population(jnp.asarray(rec["nodes"]), jnp.asarray(rec["alive"]))
     rho = jax.jit(jax.vmap(lambda n, a: task.design(n, a)[1]))(pop.nodes, pop.alive)
     extras = jax.tree_util.tree_map(lambda x: np.asarray(x)[front], state.genotypes.extras)
+    fine = None
+    if fine_rows is not None:
+        at = {int(i): r for r, i in enumerate(fine_rows["index"])}
+        hit = [at.get(int(i), -1) for i in front]
+        fine = {"objectives_fine": np.array([fine_rows["fine"][r] if r >= 0 else
+                                             np.full(task.n_objectives, np.nan) for r in hit]),
+                "fine_status": np.array([fine_rows["fine_status"][r] if r >= 0 else -1
+                                         for r in hit], np.int32)}
     writer.write_front(rec, np.asarray(rho), task.mesh, extras=extras,
-                       objective_names=list(task.objective_names))
+                       objective_names=list(task.objective_names), fine=fine)
     from pdns_jax.analysis.plot import plot_run
 
     frames = " (the best design per objective simulated again for its frames)" if (

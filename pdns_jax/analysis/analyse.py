@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pdns_jax.analysis.fidelity import fidelity_by_generation, fidelity_lines, plot_fidelity
 from pdns_jax.runtime.cli import ArgumentParser
 
 # The paper's figures (section "Pareto-optimal solutions", 4-objective run, N = 300).
@@ -234,11 +235,15 @@ def write_analysis(run_dir, *, k: int = 8, plots: bool = True) -> dict:
 
     run_dir = Path(run_dir)
     res, _, task = open_run(run_dir)
-    a = analyse(res, [str(n) for n in task.objective_names], k)
+    names = [str(n) for n in task.objective_names]
+    a = analyse(res, names, k)
+    a["fidelity"] = fidelity_by_generation(res["fidelity"], names)
     out = run_dir / "analysis"
     out.mkdir(exist_ok=True)
     if plots:
         _plots(a, task, res["generations"][-1], out)
+        if a["fidelity"]:
+            plot_fidelity(res["fidelity"], names, out / "fidelity.png")
     a.pop("_arrays")
     a["paper"] = PAPER
     (out / "analysis.json").write_text(json.dumps(a, indent=1), encoding="utf-8")
@@ -264,5 +269,7 @@ def main(argv=None) -> int:
     print(f"{'figure':{w}s}  {'paper':22s}  ours (generation {a['generation']})")
     for name, paper, ours in rows:
         print(f"{name:{w}s}  {paper:22s}  {ours}")
+    for line in fidelity_lines(a["fidelity"]):
+        print(line)
     print(f"written: {Path(args.run_dir) / 'analysis'}")
     return 0

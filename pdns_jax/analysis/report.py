@@ -4,7 +4,8 @@ Host code. One static HTML file plus its images in ``RUN_DIR/report/img/``, view
 the run's configuration; progress curves (hypervolume against the task's fixed reference,
 front size, evaluations per second between logged generations); the front as pairwise
 objective scatters (inline SVG: each point links to its design); a gallery of the front's
-designs (exact topology and element densities, scores and the export command); and for each
+designs (exact topology and element densities, scores and the export command); for a run with
+a second fidelity, the coarse against the fine objectives of the re-evaluated front; and for each
 elite (the best design per objective) the frames of its grasps in every scenario (closure and
 pull) with its time histories. Designs are those of the final front (``/front``), or of the
 last logged generation while the run is unfinished; clones (equal objectives) appear once.
@@ -24,6 +25,11 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from pdns_jax.analysis.fidelity import (  # noqa: E402
+    fidelity_by_generation,
+    fidelity_lines,
+    plot_fidelity,
+)
 from pdns_jax.analysis.plot import front_of  # noqa: E402
 from pdns_jax.analysis.run_folder import open_run  # noqa: E402
 from pdns_jax.runtime import config as config_lib  # noqa: E402
@@ -186,6 +192,15 @@ def write_report(run_dir, *, max_designs: int = 48, frames: bool = True) -> Path
             parts.append(f'<img src="img/histories_{i}.png" alt="histories of design {i}">')
         elite_parts.append("".join(parts))
 
+    fidelity = ""
+    if res["fidelity"]["generation"].size:
+        plot_fidelity(res["fidelity"], names, img / "fidelity.png")
+        lines = fidelity_lines(fidelity_by_generation(res["fidelity"], names))
+        items = "".join(f"<li>{html.escape(t.strip())}</li>" for t in lines[1:])
+        fidelity = (f"<section><h2>Second fidelity</h2><p>{html.escape(lines[0])}</p>"
+                    f"<ul>{items}</ul><img src=\"img/fidelity.png\" alt=\"fidelity\">"
+                    "</section>")
+
     changes = html.escape(str(res["attrs"].get("config_changes", "[]")))
     page = _PAGE.format(
         title=html.escape(f"pdns-jax run {run_dir.name}: {task.name}"),
@@ -194,7 +209,7 @@ def write_report(run_dir, *, max_designs: int = 48, frames: bool = True) -> Path
             f"{last['generation']}, {last['n_evals']} evaluations), "
             f"{'final front' if final else 'front of the last logged generation'}: "
             f"{len(f)} designs, {len(shown)} shown"),
-        scatter=scatter, gallery="\n".join(gallery),
+        scatter=scatter, gallery="\n".join(gallery), fidelity=fidelity,
         elites="\n".join(elite_parts) or "<p>No elite.</p>",
         config=html.escape(str(res["attrs"]["config"])), changes=changes)
     path = out / "index.html"
@@ -219,6 +234,7 @@ section img {{ max-width: 100%; }}
 <section><h2>Progress</h2><img src="img/progress.png" alt="progress"></section>
 <section><h2>Front</h2><p>Grey: last logged population; red: the designs below
 (click one).</p>{scatter}</section>
+{fidelity}
 <section><h2>Elites (best design per objective)</h2>{elites}</section>
 <section><h2>Designs</h2><div class="gallery">{gallery}</div></section>
 <section><h2>Configuration</h2><pre>{config}</pre>

@@ -189,6 +189,24 @@ class RunConfig:
 
 
 @dataclasses.dataclass
+class FidelityConfig:
+    final_nelx: int = _field(0, lo=0, doc="elements along x of the mesh the front is simulated "
+                             "again on (0: no second fidelity); the search runs on task.nelx")
+    final_nely: int = _field(0, lo=0, doc="elements along y of that mesh (0 with final_nelx)")
+    final_set: list = _field([], doc="further SECTION.KEY=VALUE settings of the fine "
+                                  "evaluation of a grasp run (grasp.* and scenario.NAME.* "
+                                  "keys), e.g. \"grasp.soft_radial=16\"")
+    reevaluate_every: int = _field(0, lo=0, doc="generations between re-evaluations of the "
+                                   "front (0: at the end only)")
+    max_designs: int = _field(32, lo=1, doc="front designs simulated again each time at most "
+                              "(the best per objective first)")
+
+    @property
+    def enabled(self) -> bool:
+        return self.final_nelx > 0
+
+
+@dataclasses.dataclass
 class Config:
     task: TaskConfig = dataclasses.field(default_factory=TaskConfig)
     genotype: GenotypeConfig = dataclasses.field(default_factory=GenotypeConfig)
@@ -198,6 +216,7 @@ class Config:
     run: RunConfig = dataclasses.field(default_factory=RunConfig)
     grasp: GraspConfig = dataclasses.field(default_factory=GraspConfig)
     scenario: list = dataclasses.field(default_factory=default_scenarios)
+    fidelity: FidelityConfig = dataclasses.field(default_factory=FidelityConfig)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -325,6 +344,15 @@ def _check_cross(config: Config) -> None:
             raise ConfigError("task.cover_penal: applies to the structural tasks only (the grasp "
                               "task's material model is in [grasp]), got "
                               f"{config.task.cover_penal} with task.name = 'grasp'")
+    fid = config.fidelity
+    if (fid.final_nelx > 0) != (fid.final_nely > 0):
+        raise ConfigError("fidelity.final_nely: set final_nelx and final_nely together (both 0: "
+                          f"off), got {fid.final_nelx} and {fid.final_nely}")
+    if not fid.enabled and (fid.final_set or fid.reevaluate_every):
+        raise ConfigError("fidelity.final_nelx: final_set and reevaluate_every need a fine mesh "
+                          "(final_nelx, final_nely)")
+    if fid.enabled:
+        fine_config(config)  # its settings are checked now, not at the first re-evaluation
     if config.descriptor.features:
         from pdns_jax.design.descriptors import REGISTRY
 
@@ -335,10 +363,11 @@ def _check_cross(config: Config) -> None:
             )
 
 
-# Settings a resume may change (the budget and the cadence of logs, checkpoints and progress);
+# Settings a resume may change (the budget and the cadence of logs, checkpoints, progress and
+# re-evaluations);
 # every other setting defines the search and its state, and must stay as the run began.
 RESUMABLE = ("budget.generations", "run.log_every", "run.checkpoint_every", "run.progress",
-             "run.cpu_devices")
+             "run.cpu_devices", "fidelity.reevaluate_every", "fidelity.max_designs")
 
 
 def _flat(config: Config) -> dict[str, Any]:
@@ -426,6 +455,42 @@ def load(path, overrides=()) -> Config:
             raise ConfigError(f"--set {section}.{key}: {section} is not a section")
         data[section][key] = value
     return from_dict(data)
+
+
+def fine_config(config: Config) -> Config:
+    """The configuration of the fine evaluation: ``config`` on the mesh ``fidelity.final_nelx
+    x final_nely`` with ``fidelity.final_set`` applied (the search's own settings unchanged).
+
+    A grasp domain is in mm whatever its mesh. A structural task's domain is its mesh of unit
+    elements, so its fine mesh must refine both axes by the same ratio ``r``, which scales the
+    domain by ``r``; ``genotype.th_max`` (mm) is scaled by ``r`` too, so each design is the same
+    shape relative to the domain (compliance of a plane structure does not change with its
+    scale) and is only resolved ``r`` times finer.
+    """
+    fid = config.fidelity
+    data = config.to_dict()
+    data["fidelity"] = {}
+    data["task"].update(nelx=fid.final_nelx, nely=fid.final_nely)
+    t = config.task
+    if t.name != "grasp":
+        if fid.final_nelx * t.nely != fid.final_nely * t.nelx:
+            raise ConfigError(f"fidelity.final_nely: a structural task's fine mesh refines both "
+                              f"axes alike (final_nelx / nelx = final_nely / nely), got "
+                              f"{fid.final_nelx} x {fid.final_nely} for {t.nelx} x {t.nely}")
+        data["genotype"]["th_max"] = config.genotype.th_max * fid.final_nelx / t.nelx
+    for text in fid.final_set:
+        keys, value = parse_override(text)
+        if t.name != "grasp" or keys[0] not in ("grasp", "scenario"):
+            raise ConfigError(f"fidelity.final_set: {text!r} is not a setting of the fine "
+                              "evaluation (grasp.* or scenario.NAME.* keys of a grasp run)")
+        if keys[0] == "scenario":
+            _override_scenario(data, keys[1], keys[2], value)
+        else:
+            data["grasp"][keys[1]] = value
+    try:
+        return from_dict(data)
+    except ConfigError as err:
+        raise ConfigError(f"fidelity.final_set: {err}") from None
 
 
 def _override_scenario(data: dict, name: str, key: str, value) -> None:

@@ -15,6 +15,11 @@ Schema (``docs/results.md``)::
         objective_names
     /front/extras/...       the task's per-design extras as nested groups (grasp:
         status [F, S] per scenario, histories/<scenario>/<field> [F, n_steps, ...])
+    /fidelity               front designs simulated again on the fine mesh, one row per design
+        and re-evaluation, appended: index [R] (population slot), coarse [R, m], fine [R, m],
+        fine_status [R], generation [R] (written last); empty in a run without one. With a
+        second fidelity /front also holds objectives_fine [F, m] and fine_status [F] (NaN and
+        -1 for front designs the last re-evaluation left out)
 
 Write path: the file is created complete (header and empty datasets) in a temporary file that
 is renamed into place, then opened in HDF5's single-writer/multiple-reader (SWMR) mode, in
@@ -43,6 +48,7 @@ _COMPRESS = {"compression": "gzip", "compression_opts": 4}
 _FIELDS = ("nodes", "alive", "objectives", "descriptors", "constraints", "status", "overflow",
            "fitness")
 _COMMIT = ("generation", "n_evals", "time")  # time: Unix time of the log (s)
+_FIDELITY = ("index", "coarse", "fine", "fine_status")  # /fidelity, committed by "generation"
 
 
 def _replace_atomically(path: Path, write, *, start_from: Path | None = None) -> None:
@@ -78,10 +84,21 @@ def _read_tree(group) -> dict:
     return {k: _read_tree(v) if isinstance(v, h5py.Group) else v[()] for k, v in group.items()}
 
 
-def _create_log(f, attrs: dict, template: dict, rows: dict | None = None) -> None:
-    """Header ``attrs`` and the appendable ``/generations`` datasets, shaped like one
-    ``template`` record (``rows``: the rows to start with, stacked, as :func:`load` reads)."""
+def _create_log(f, attrs: dict, template: dict, rows: dict | None = None,
+                fidelity: dict | None = None) -> None:
+    """Header ``attrs`` and the appendable ``/generations`` and ``/fidelity`` datasets, shaped
+    like one ``template`` record (``rows``, ``fidelity``: the rows to start with, as
+    :func:`load` reads them)."""
     f.attrs.update({k: v for k, v in attrs.items()})
+    m = np.asarray(template["objectives"]).shape[-1]
+    fid = f.create_group("fidelity")
+    shapes = {"generation": ((), np.int64), "index": ((), np.int64),
+              "coarse": ((m,), np.float64), "fine": ((m,), np.float64),
+              "fine_status": ((), np.int32)}
+    for name, (shape, dtype) in shapes.items():
+        data = (np.zeros((0, *shape), dtype) if fidelity is None
+                else np.asarray(fidelity[name], dtype).reshape(-1, *shape))
+        fid.create_dataset(name, data=data, maxshape=(None, *shape), chunks=(256, *shape))
     group = f.create_group("generations")
     n_rows = 0 if rows is None else len(rows["generation"])
     for name in _COMMIT:
@@ -121,8 +138,11 @@ class ResultsWriter:
             old = load(self.path)
             kept = [g for g in old["generations"] if g["generation"] <= keep_through]
             rows = {k: np.array([g[k] for g in kept]) for k in (*_COMMIT, *_FIELDS)}
+            fid = old["fidelity"]
+            keep = fid["generation"] <= keep_through
+            fid = {k: v[keep] for k, v in fid.items()}
             merged = {**old["attrs"], **attrs}
-            _replace_atomically(self.path, lambda f: _create_log(f, merged, template, rows))
+            _replace_atomically(self.path, lambda f: _create_log(f, merged, template, rows, fid))
             if kept:
                 self.last_generation = kept[-1]["generation"]
         self._open()
@@ -150,10 +170,39 @@ class ResultsWriter:
         os.fsync(self._fd)
         self.last_generation = int(generation)
 
+    @property
+    def fidelity_generation(self) -> int | None:
+        """Generation of the last re-evaluation on the fine mesh (None before the first)."""
+        gen = self._file["fidelity"]["generation"]
+        return int(gen[-1]) if gen.shape[0] else None
+
+    def fidelity_rows(self) -> dict:
+        """The rows of the last re-evaluation on the fine mesh."""
+        rows = _fidelity_rows(self._file)
+        last = rows["generation"] == self.fidelity_generation
+        return {k: rows[k][last] for k in _FIDELITY}
+
+    def append_fidelity(self, generation: int, rows: dict) -> None:
+        """Append one re-evaluation on the fine mesh (``rows``: the arrays of ``_FIDELITY``,
+        one row per design), committed by its ``generation`` column."""
+        group = self._file["fidelity"]
+        start = group["generation"].shape[0]
+        k = len(rows["index"])
+        for name in _FIDELITY:
+            group[name].resize(start + k, axis=0)
+            group[name][start:] = np.asarray(rows[name])
+        self._file.flush()
+        group["generation"].resize(start + k, axis=0)
+        group["generation"][start:] = int(generation)
+        self._file.flush()
+        os.fsync(self._fd)
+
     def write_front(self, record: dict, densities: np.ndarray, mesh, *, extras=None,
-                    objective_names=()) -> None:
+                    objective_names=(), fine: dict | None = None) -> None:
         """Store the final front: its designs, their density fields with the mesh layout, and
-        the task's ``extras`` (a nested dict of arrays with leading axis F). Closes the log."""
+        the task's ``extras`` (a nested dict of arrays with leading axis F); ``fine``:
+        ``{"objectives_fine" [F, m], "fine_status" [F]}`` of a run with a second fidelity.
+        Closes the log."""
         self.close()
 
         def write(f):
@@ -161,6 +210,8 @@ class ResultsWriter:
                 del f["front"]
             group = f.create_group("front")
             _write_fields(group, {k: record[k] for k in _FIELDS})
+            if fine is not None:
+                _write_fields(group, fine)
             group.create_dataset("densities", data=np.asarray(densities), **_COMPRESS)
             group.attrs.update(
                 nelx=mesh.nelx, nely=mesh.nely, element_width=mesh.hx, element_height=mesh.hy,
@@ -205,13 +256,26 @@ def _open_for_reading(path: Path) -> h5py.File:
         return h5py.File(path, "r", swmr=True)
 
 
+def _fidelity_rows(f) -> dict:
+    """The committed ``/fidelity`` rows (empty arrays for a file without the group)."""
+    if "fidelity" not in f:
+        m = int(f.attrs.get("n_objectives", 0))
+        return {"generation": np.zeros(0, np.int64), "index": np.zeros(0, np.int64),
+                "coarse": np.zeros((0, m)), "fine": np.zeros((0, m)),
+                "fine_status": np.zeros(0, np.int32)}
+    group = f["fidelity"]
+    n = group["generation"].shape[0]
+    return {k: group[k][:n] for k in ("generation", *_FIDELITY)}
+
+
 def load(path) -> dict:
     """Read a results file (or a run folder holding ``results.h5``) into NumPy arrays; also a
     file that a running or killed run is writing (opened in SWMR read mode).
 
     Returns ``{"attrs": {...}, "generations": [ {"generation", "n_evals", fields...}, ...],
-    "front": {fields..., "densities", "mesh": {...}[, "extras": {...}]} or None}``,
-    generations in order.
+    "front": {fields..., "densities", "mesh": {...}[, "extras": {...}]} or None,
+    "fidelity": {"generation" [R], "index" [R], "coarse" [R, m], "fine" [R, m],
+    "fine_status" [R]}}``, generations in order.
     """
     path = Path(path)
     if path.is_dir():
@@ -236,6 +300,7 @@ def load(path) -> dict:
                 front = _read_tree(f["front"])
                 front["mesh"] = dict(f["front"].attrs)
                 out["front"] = front
+            out["fidelity"] = _fidelity_rows(f)
     except (OSError, KeyError) as err:
         raise OSError(f"cannot read results file {path}: {err}") from err
     return out
