@@ -173,7 +173,8 @@ def test_resume_refuses_a_changed_search_setting(tmp_path):
     assert proc.returncode == 2
     assert proc.stderr.strip() == ("error: --resume: run.seed is 0 in the run and 7 now; only "
                                    "budget.generations, run.log_every, run.checkpoint_every, "
-                                   "run.progress, run.cpu_devices may change on resume")
+                                   "run.progress, run.cpu_devices, fidelity.reevaluate_every, "
+                                   "fidelity.max_designs may change on resume")
     proc = cli("--config", str(out / "config.toml"), "--out", str(out), "--resume",
                "--set=algorithm.p_add=0.9")
     assert proc.returncode == 2 and "algorithm.p_add is 0.1 in the run and 0.9 now" in (
