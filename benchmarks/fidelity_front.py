@@ -74,6 +74,9 @@ def main() -> None:
     t0 = time.perf_counter()
     fine_f, status = fine.objectives(pop)
     seconds = time.perf_counter() - t0
+    if args.out:  # kept at once: the rest is minutes more
+        np.savez(Path(args.out).with_suffix(".npz"), index=index, logged=f[index], fine=fine_f,
+                 fine_status=status, fine_seconds=seconds)
     names = [str(n) for n in fine.task.objective_names]
     coarse = f[index]
     if args.recompute_coarse:  # the search mesh with this code (the run may be older)
@@ -81,9 +84,13 @@ def main() -> None:
             f"fidelity.final_nelx={config.task.nelx}", f"fidelity.final_nely={config.task.nely}",
             f"fidelity.max_designs={args.max_designs}"])
         coarse, coarse_status = FineEvaluation(same, evaluator).objectives(pop)
+        same_code = fidelity_stats(f[index], coarse, names)
         print("the run's logged values against this code's on the search mesh:")
-        for line in fidelity_lines([fidelity_stats(f[index], coarse, names)]):
-            print("  " + line)
+        for name, o in same_code["objectives"].items():
+            print(f"  {name}: median {o['median_error']:.2e}, worst {o['worst_error']:.2e}")
+        changed = np.flatnonzero(np.any(coarse != f[index], axis=1)).tolist()
+        print(f"  designs whose values changed: {changed}; statuses now "
+              f"{np.asarray(coarse_status).tolist()}")
     stats = fidelity_stats(coarse, fine_f, names)
     stats.update(generation=int(rec["generation"]), index=index.tolist(),
                  front_size=int(front.sum()), failed=int(np.count_nonzero(status)),
