@@ -51,7 +51,7 @@ def main() -> None:
     from pdns_jax.runtime import config as config_lib
     from pdns_jax.runtime.results import load
     from pdns_jax.search.metrics import nondominated_mask
-    from pdns_jax.tasks.fidelity import FineEvaluation, select_front
+    from pdns_jax.tasks.fidelity import FineEvaluation, distinct_front, select_front
 
     run_dir = Path(args.run_dir)
     config = config_lib.load(run_dir / "config.toml",
@@ -64,7 +64,8 @@ def main() -> None:
     feasible = (np.asarray(rec["constraints"]) <= 0) & np.isfinite(f).all(1)
     front = np.zeros(len(f), bool)
     front[feasible] = np.asarray(nondominated_mask(f[feasible]))
-    index = select_front(f, front, args.max_designs)
+    index = select_front(f, distinct_front(rec["nodes"], rec["alive"], front),
+                         args.max_designs)
     fine = FineEvaluation(config, evaluator)
     pop = Population(np.asarray(rec["nodes"])[index], np.asarray(rec["alive"])[index])
     # the compile apart: one call on bare boundary nodes (nothing to simulate)
@@ -91,9 +92,9 @@ def main() -> None:
         changed = np.flatnonzero(np.any(coarse != f[index], axis=1)).tolist()
         print(f"  designs whose values changed: {changed}; statuses now "
               f"{np.asarray(coarse_status).tolist()}")
-    stats = fidelity_stats(coarse, fine_f, names)
+    stats = fidelity_stats(coarse, fine_f, names, status)
     stats.update(generation=int(rec["generation"]), index=index.tolist(),
-                 front_size=int(front.sum()), failed=int(np.count_nonzero(status)),
+                 front_size=int(front.sum()),
                  logged=f[index].tolist(), coarse=np.asarray(coarse).tolist(),
                  fine=fine_f.tolist(), fine_status=status.tolist(),
                  fine_seconds=seconds, compile_seconds=compile_seconds, devices=jax.device_count(),

@@ -209,7 +209,10 @@ def coupled_solve(system, hess: CoupledHessian, fixed, rhs, spring_diag, *,
     if method == "banded":
         return _banded_coupled(system, hess, el, free, rhs, spring_diag, rtol)
     blocks = _blocks(system)
-    factors = [spd_factor(m, el[e0: e0 + m.n_elements], free[d0: d0 + m.n_dofs],
+    # The preconditioner only has to be SPD: each body's blocks with the coupling terms'
+    # projected diagonal blocks (the exact ones, without their pairs, can be indefinite).
+    pre = hess.elements + hess.contact_psd
+    factors = [spd_factor(m, pre[e0: e0 + m.n_elements], free[d0: d0 + m.n_dofs],
                           spring_diag[d0: d0 + m.n_dofs]) for m, d0, e0 in blocks]
 
     def op(x):  # eliminated operator F K F + (I - F)

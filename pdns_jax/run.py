@@ -422,9 +422,10 @@ def _loop(config, task, engine, state, out, stop_after, interrupt, checkpoints, 
         state = step(state)
         gen = int(state.generation)
         progress.update(state)
-        if gen % config.run.log_every == 0 or gen == total:
-            log(state)
-        if fine is not None and every and gen % every == 0:
+        due = fine is not None and every and gen % every == 0
+        if gen % config.run.log_every == 0 or gen == total or due:
+            log(state)  # a re-evaluated generation is logged: /fidelity's slots refer to it
+        if due:
             # before the checkpoint: a resume from it never lacks this generation's rows
             reevaluate(fine, state, writer, stages)
         if gen % config.run.checkpoint_every == 0 or gen == total:
@@ -469,13 +470,18 @@ def finish(task, state: EngineState, writer: ResultsWriter, out: Path,
     rho = jax.jit(jax.vmap(lambda n, a: task.design(n, a)[1]))(pop.nodes, pop.alive)
     extras = jax.tree_util.tree_map(lambda x: np.asarray(x)[front], state.genotypes.extras)
     fine = None
-    if fine_rows is not None:
-        at = {int(i): r for r, i in enumerate(fine_rows["index"])}
-        hit = [at.get(int(i), -1) for i in front]
-        fine = {"objectives_fine": np.array([fine_rows["fine"][r] if r >= 0 else
-                                             np.full(task.n_objectives, np.nan) for r in hit]),
-                "fine_status": np.array([fine_rows["fine_status"][r] if r >= 0 else -1
-                                         for r in hit], np.int32)}
+    if fine_rows is not None:  # by genotype: a clone shares its original's fine values
+        nodes, alive = np.asarray(state.genotypes.population.nodes), np.asarray(
+            state.genotypes.population.alive)
+        at = {nodes[i].tobytes() + alive[i].tobytes(): r
+              for r, i in enumerate(fine_rows["index"])}
+        fine = {"objectives_fine": np.full((front.size, task.n_objectives), np.nan),
+                "fine_status": np.full(front.size, -1, np.int32)}
+        for k in range(front.size):
+            r = at.get(rec["nodes"][k].tobytes() + rec["alive"][k].tobytes())
+            if r is not None:
+                fine["objectives_fine"][k] = fine_rows["fine"][r]
+                fine["fine_status"][k] = fine_rows["fine_status"][r]
     writer.write_front(rec, np.asarray(rho), task.mesh, extras=extras,
                        objective_names=list(task.objective_names), fine=fine)
     from pdns_jax.analysis.plot import plot_run

@@ -4,12 +4,16 @@ A multi-fidelity run (``[fidelity]`` in the config, ``docs/results.md``) simulat
 again on a finer mesh; :func:`fidelity_stats` compares the two values of each design:
 
 * relative error per objective, ``|coarse - fine| / max(|fine|, 1e-3 max |fine|)`` (the floor
-  keeps a design that holds nothing on one mesh, score 0, from dividing by zero): median and
-  worst over the designs;
+  keeps a design that holds nothing on one mesh, score 0, from dividing by zero; where every
+  fine value is 0 the floor is 1 and the error the absolute difference): median and worst over
+  the designs;
 * Kendall's tau-b between the two meshes' values of each objective (1: the coarse mesh ranks
   the designs as the fine one does);
 * front membership: the designs non-dominated among the re-evaluated ones on each mesh, and
   those on one front only.
+
+Designs whose fine simulation did not converge are left out and counted: their score there is
+the failure's treatment, not a value of the mesh.
 """
 
 from __future__ import annotations
@@ -31,12 +35,15 @@ def relative_errors(coarse: np.ndarray, fine: np.ndarray) -> np.ndarray:
     return np.abs(coarse - fine) / np.maximum(np.abs(fine), floor)
 
 
-def fidelity_stats(coarse: np.ndarray, fine: np.ndarray, names) -> dict:
-    """Coarse against fine values ``[n, m]`` of the same ``n`` designs (rows with a non-finite
-    fine value, a fine simulation that did not run, are left out).
+def fidelity_stats(coarse: np.ndarray, fine: np.ndarray, names, fine_status=None) -> dict:
+    """Coarse against fine values ``[n, m]`` of the same ``n`` designs. Left out: rows with a
+    non-finite value, and with ``fine_status [n]`` given, those whose fine evaluation did not
+    converge (status != 0: a failed simulation scores its failure treatment, not a value of
+    the mesh), counted in ``"failed"``.
 
-    Returns ``{"n": designs compared, "objectives": {name: {"median_error", "worst_error",
-    "kendall_tau"}}, "front_coarse": [i...], "front_fine": [i...], "left_front": [i...],
+    Returns ``{"n": designs compared, "failed": rows left out for their status,
+    "objectives": {name: {"median_error", "worst_error", "kendall_tau"}},
+    "front_coarse": [i...], "front_fine": [i...], "left_front": [i...],
     "joined_front": [i...]}`` with indices into the given rows; ``kendall_tau`` is None where
     fewer than two designs or a constant column leave it undefined.
     """
@@ -44,8 +51,9 @@ def fidelity_stats(coarse: np.ndarray, fine: np.ndarray, names) -> dict:
     if coarse.shape != fine.shape or coarse.ndim != 2 or coarse.shape[1] != len(names):
         raise ValueError(f"fidelity_stats: coarse {coarse.shape} and fine {fine.shape} must "
                          f"both be [n, {len(names)}]")
-    rows = np.flatnonzero(np.all(np.isfinite(fine), axis=1) & np.all(np.isfinite(coarse),
-                                                                      axis=1))
+    ok = np.all(np.isfinite(fine), axis=1) & np.all(np.isfinite(coarse), axis=1)
+    failed = np.zeros(len(ok), bool) if fine_status is None else np.asarray(fine_status) != 0
+    rows = np.flatnonzero(ok & ~failed)
     c, f = coarse[rows], fine[rows]
     err = relative_errors(c, f)
     per = {}
@@ -62,6 +70,7 @@ def fidelity_stats(coarse: np.ndarray, fine: np.ndarray, names) -> dict:
     on_fine = np.asarray(nondominated_mask(f)) if len(rows) else np.zeros(0, bool)
     return {
         "n": int(len(rows)),
+        "failed": int(np.count_nonzero(failed)),
         "objectives": per,
         "front_coarse": rows[on_coarse].tolist(),
         "front_fine": rows[on_fine].tolist(),
@@ -77,12 +86,12 @@ def fidelity_by_generation(fidelity: dict, names) -> list[dict]:
     out = []
     for gen in np.unique(fidelity["generation"]):
         rows = fidelity["generation"] == gen
-        stats = fidelity_stats(fidelity["coarse"][rows], fidelity["fine"][rows], names)
+        stats = fidelity_stats(fidelity["coarse"][rows], fidelity["fine"][rows], names,
+                               fidelity["fine_status"][rows])
         index = fidelity["index"][rows]
         for key in ("front_coarse", "front_fine", "left_front", "joined_front"):
             stats[key] = [int(index[i]) for i in stats[key]]
-        out.append({"generation": int(gen), "index": index.tolist(),
-                    "failed": int(np.count_nonzero(fidelity["fine_status"][rows])), **stats})
+        out.append({"generation": int(gen), "index": index.tolist(), **stats})
     return out
 
 
@@ -133,8 +142,9 @@ def fidelity_lines(per: list[dict]) -> list[str]:
     if not per:
         return []
     p = per[-1]
-    lines = [f"fine mesh, generation {p['generation']}: {p['n']} front designs simulated again"
-             f" ({p['failed']} did not converge), {len(p['left_front'])} leave the front and "
+    lines = [f"fine mesh, generation {p['generation']}: {p['n'] + p['failed']} front designs "
+             f"simulated again, {p['failed']} of them did not converge there (left out); of "
+             f"the other {p['n']}, {len(p['left_front'])} leave the front and "
              f"{len(p['joined_front'])} join it"]
     for name, o in p["objectives"].items():
         tau = "undefined" if o["kendall_tau"] is None else f"{o['kendall_tau']:+.2f}"

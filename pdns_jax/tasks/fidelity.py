@@ -21,7 +21,22 @@ from pdns_jax.runtime import config as config_lib
 from pdns_jax.search.engine import EngineState, front_mask
 from pdns_jax.tasks import make_task
 
-__all__ = ["FineEvaluation", "select_front"]
+__all__ = ["FineEvaluation", "distinct_front", "select_front"]
+
+
+def distinct_front(nodes, alive, front) -> np.ndarray:
+    """``front`` (bool ``[N]``) with each design's clones (equal ``nodes [N, n_max, 4]`` and
+    ``alive [N, n_max]``) left out after its first row: a clone's fine values are its
+    original's."""
+    nodes, alive = np.asarray(nodes), np.asarray(alive)
+    rows = np.flatnonzero(front)
+    keys = [nodes[i].tobytes() + alive[i].tobytes() for i in rows]
+    first = {}
+    for i, key in zip(rows, keys, strict=True):
+        first.setdefault(key, i)
+    out = np.zeros_like(np.asarray(front, bool))
+    out[list(first.values())] = True
+    return out
 
 
 def select_front(objectives: np.ndarray, front: np.ndarray, cap: int) -> np.ndarray:
@@ -65,7 +80,8 @@ class FineEvaluation:
         """Fine objectives ``[B, m]`` and statuses ``[B]`` of ``population`` (any ``B``).
 
         Calls hold ``batch`` designs; the last is filled up with the bare boundary nodes of
-        its last design (no free node alive: cheap to simulate), whose results are dropped.
+        the population's last design (no free node alive: cheap to simulate), whose results
+        are dropped.
         """
         nodes, alive = np.asarray(population.nodes), np.asarray(population.alive)
         b = nodes.shape[0]
@@ -87,11 +103,13 @@ class FineEvaluation:
         return np.concatenate(values), np.concatenate(statuses)
 
     def front_rows(self, state: EngineState) -> dict:
-        """The selected front designs of ``state`` with both fidelities: ``{"index" [k],
-        "coarse" [k, m], "fine" [k, m], "fine_status" [k]}`` (``index``: population slots)."""
+        """The selected front designs of ``state`` (clones once) with both fidelities:
+        ``{"index" [k], "coarse" [k, m], "fine" [k, m], "fine_status" [k]}`` (``index``:
+        population slots)."""
         coarse = np.asarray(state.objectives)
-        index = select_front(coarse, np.asarray(front_mask(state)), self.cap)
         pop = state.genotypes.population
+        front = distinct_front(pop.nodes, pop.alive, np.asarray(front_mask(state)))
+        index = select_front(coarse, front, self.cap)
         chosen = Population(np.asarray(pop.nodes)[index], np.asarray(pop.alive)[index])
         fine, status = self.objectives(chosen)
         return {"index": index.astype(np.int64), "coarse": coarse[index], "fine": fine,

@@ -2,6 +2,7 @@
 
 from pathlib import Path
 
+import h5py
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -13,7 +14,7 @@ from pdns_jax.analysis.report import write_report
 from pdns_jax.design.genotype import Population
 from pdns_jax.run import run
 from pdns_jax.runtime import config as config_lib
-from pdns_jax.runtime.results import load
+from pdns_jax.runtime.results import ResultsWriter, load
 from pdns_jax.tasks import make_task
 from pdns_jax.tasks.fidelity import select_front
 
@@ -33,14 +34,17 @@ def tiny_config(*extra):
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
-    """The same search without and with a second fidelity, and with it stopped after 3
-    generations and resumed."""
+    """The same search without and with a second fidelity, with it stopped after 3
+    generations and resumed, logged every 5 generations only, and re-evaluated at the end
+    only."""
     base = tmp_path_factory.mktemp("fidelity")
     run(tiny_config("task.volume_objective=true"), base / "plain")
     run(tiny_config(*FINE), base / "fine")
     run(tiny_config(*FINE), base / "resumed", stop_after=3)
     run(tiny_config(*FINE), base / "resumed", resume=True)
-    out = {name: load(base / name) for name in ("plain", "fine", "resumed")}
+    run(tiny_config(*FINE, "run.log_every=5"), base / "sparse")
+    run(tiny_config(*FINE, "fidelity.reevaluate_every=0"), base / "at_end")
+    out = {name: load(base / name) for name in ("plain", "fine", "resumed", "sparse", "at_end")}
     out["fine_dir"] = base / "fine"
     return out
 
@@ -79,10 +83,17 @@ def test_reevaluated_designs_get_the_fine_meshs_own_objectives(runs):
         # to the linear solver's accuracy (backward error <= 1e-10): the batch differs
         np.testing.assert_allclose(fid["fine"][rows], direct, rtol=1e-9)
         assert not np.array_equal(fid["fine"][rows], fid["coarse"][rows])  # another mesh
+        # the slots are distinct designs of that generation's feasible front
+        keys = {rec["nodes"][i].tobytes() + rec["alive"][i].tobytes() for i in index}
+        assert len(keys) == index.size
+        feasible = np.flatnonzero(rec["constraints"] <= 0)
+        f = rec["objectives"]
+        for i in index:
+            assert i in feasible
+            assert not any(np.all(f[k] <= f[i]) and np.any(f[k] < f[i]) for k in feasible)
     front = res["front"]
     last = fid["generation"] == 6
-    np.testing.assert_array_equal(np.isfinite(front["objectives_fine"]).all(1).sum(),
-                                  last.sum())
+    assert np.isfinite(front["objectives_fine"]).all(1).sum() >= last.sum()  # and clones
     for i, f in zip(fid["index"][last], fid["fine"][last], strict=True):
         j = np.flatnonzero((front["nodes"] == gens[6]["nodes"][i]).all((1, 2)))
         np.testing.assert_array_equal(front["objectives_fine"][j[0]], f)
@@ -93,6 +104,57 @@ def test_a_resumed_run_reevaluates_as_an_uninterrupted_one(runs):
     for key in ("generation", "index", "coarse", "fine", "fine_status"):
         np.testing.assert_array_equal(a["fidelity"][key], b["fidelity"][key])
     np.testing.assert_array_equal(a["front"]["objectives_fine"], b["front"]["objectives_fine"])
+
+
+def test_a_reevaluated_generation_is_logged_and_the_end_is_reevaluated_alone(runs):
+    """With ``log_every = 5`` the re-evaluated generations 2 and 4 are logged too (their slots
+    refer to them); with ``reevaluate_every = 0`` the final front alone is re-evaluated, and
+    its designs get those values (clones included)."""
+    sparse = runs["sparse"]
+    assert [g["generation"] for g in sparse["generations"]] == [0, 2, 4, 5, 6]
+    for key in ("index", "coarse", "fine"):
+        np.testing.assert_array_equal(sparse["fidelity"][key], runs["fine"]["fidelity"][key])
+    at_end = runs["at_end"]
+    fid = at_end["fidelity"]
+    assert fid["generation"].size >= 1 and set(fid["generation"].tolist()) == {6}
+    np.testing.assert_array_equal(fid["fine"], runs["fine"]["fidelity"]["fine"][
+        runs["fine"]["fidelity"]["generation"] == 6])
+    front, last = at_end["front"], at_end["generations"][-1]
+    assert front["objectives_fine"].shape == front["objectives"].shape
+    for k in range(front["nodes"].shape[0]):
+        slot = np.flatnonzero((last["nodes"] == front["nodes"][k]).all((1, 2))
+                              & (last["alive"] == front["alive"][k]).all(1))
+        rows = np.flatnonzero(np.isin(fid["index"], slot))
+        if rows.size:  # re-evaluated itself or through a clone
+            np.testing.assert_array_equal(front["objectives_fine"][k], fid["fine"][rows[0]])
+            assert front["fine_status"][k] == fid["fine_status"][rows[0]]
+        else:
+            assert np.isnan(front["objectives_fine"][k]).all() and front["fine_status"][k] == -1
+
+
+def test_a_resume_drops_the_rows_after_its_checkpoint(tmp_path):
+    """Rows of re-evaluations after the checkpoint a resume starts from are dropped (they
+    are written again), those up to it are kept; a file without /fidelity reads as empty."""
+    template = {"nodes": np.zeros((2, 3, 4)), "alive": np.ones((2, 3), bool),
+                "objectives": np.zeros((2, 2)), "descriptors": np.zeros((2, 1)),
+                "constraints": np.zeros(2), "status": np.zeros(2, np.int32),
+                "overflow": np.zeros(2, np.int32), "fitness": np.zeros(2)}
+    path = tmp_path / "results.h5"
+    writer = ResultsWriter(path, attrs={"n_objectives": 2}, template=template)
+    for gen in range(4):
+        writer.append_generation(gen, 2 * gen, template)
+        if gen in (1, 3):
+            writer.append_fidelity(gen, {"index": np.array([0, 1]), "coarse": np.ones((2, 2)),
+                                         "fine": np.full((2, 2), gen), "fine_status":
+                                         np.zeros(2, np.int32)})
+    writer.close()
+    assert load(path)["fidelity"]["generation"].tolist() == [1, 1, 3, 3]
+    ResultsWriter(path, attrs={}, template=template, keep_through=2).close()
+    fid = load(path)["fidelity"]
+    assert fid["generation"].tolist() == [1, 1] and (fid["fine"] == 1).all()
+    with h5py.File(path, "a") as f:
+        del f["fidelity"]
+    assert load(path)["fidelity"]["coarse"].shape == (0, 2)
 
 
 def test_select_front_keeps_each_objectives_best():
@@ -135,6 +197,10 @@ def test_fidelity_stats_skip_missing_and_zero_scores():
     np.testing.assert_allclose(relative_errors(coarse[:2], fine[:2])[:, 0], [0.1, 0.1])
     stats = fidelity_stats(coarse, fine, ["f"])
     assert stats["n"] == 2 and stats["objectives"]["f"]["kendall_tau"] == 1.0
+    failed = fidelity_stats(coarse, fine, ["f"], fine_status=np.array([0, 1, 0]))
+    assert failed["n"] == 1 and failed["failed"] == 1  # its failure score is not a value
+    # every fine value left is 0: the floor is 1, the error the absolute difference
+    assert failed["objectives"]["f"]["median_error"] == pytest.approx(0.001)
     with pytest.raises(ValueError, match="must both be"):
         fidelity_stats(coarse, fine[:, :0], ["f"])
 
@@ -162,10 +228,13 @@ def test_analysis_and_report_show_the_two_fidelities(runs):
     fid = runs["fine"]["fidelity"]
     assert [p["generation"] for p in a["fidelity"]] == [2, 4, 6]
     for p in a["fidelity"]:
-        rows = fid["generation"] == p["generation"]
-        ref = fidelity_stats(fid["coarse"][rows], fid["fine"][rows], a["objective_names"])
-        assert p["objectives"] == ref["objectives"] and p["n"] == ref["n"]
-        assert p["index"] == fid["index"][rows].tolist()
+        rows = (fid["generation"] == p["generation"]) & (fid["fine_status"] == 0)
+        c, f = fid["coarse"][rows], fid["fine"][rows]
+        assert p["n"] == rows.sum() and p["index"] == fid["index"][
+            fid["generation"] == p["generation"]].tolist()
+        err = np.abs(c[:, 0] - f[:, 0]) / np.abs(f[:, 0])  # compliance: never 0
+        assert p["objectives"][a["objective_names"][0]]["median_error"] == pytest.approx(
+            np.median(err), rel=1e-12)
     assert (run_dir / "analysis" / "fidelity.png").stat().st_size > 5000
     page = write_report(run_dir, frames=False).read_text()
     assert "Second fidelity" in page and "Kendall tau" in page
