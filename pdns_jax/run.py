@@ -451,9 +451,9 @@ def reevaluate(fine: FineEvaluation, state: EngineState, writer: ResultsWriter,
                stages: Stages) -> dict:
     """Simulate the state's front again on the fine mesh and append it to the results."""
     n_front = int(np.asarray(front_mask(state)).sum())
-    k = min(n_front, fine.cap)
-    with stages(f"generation {int(state.generation)}: {k} of {n_front} front designs on the "
-                f"fine mesh ({fine.config.task.nelx} x {fine.config.task.nely})"):
+    with stages(f"generation {int(state.generation)}: up to {fine.cap} distinct of {n_front} "
+                f"front designs on the fine mesh ({fine.config.task.nelx} x "
+                f"{fine.config.task.nely})"):
         rows = fine.front_rows(state)
     writer.append_fidelity(int(state.generation), rows)
     return rows
