@@ -45,12 +45,12 @@ def main() -> None:
 
     import jax
 
+    from pdns_jax.analysis.analyse import feasible_population, nondominated
     from pdns_jax.analysis.fidelity import fidelity_lines, fidelity_stats
     from pdns_jax.design.genotype import Population
     from pdns_jax.run import evaluator
     from pdns_jax.runtime import config as config_lib
     from pdns_jax.runtime.results import load
-    from pdns_jax.search.metrics import nondominated_mask
     from pdns_jax.tasks.fidelity import FineEvaluation, distinct_front, select_front
 
     run_dir = Path(args.run_dir)
@@ -61,9 +61,9 @@ def main() -> None:
     rec = gens[-1] if args.generation is None else next(
         g for g in gens if g["generation"] == args.generation)
     f = np.asarray(rec["objectives"], float)
-    feasible = (np.asarray(rec["constraints"]) <= 0) & np.isfinite(f).all(1)
+    feasible = feasible_population(rec)
     front = np.zeros(len(f), bool)
-    front[feasible] = np.asarray(nondominated_mask(f[feasible]))
+    front[feasible] = nondominated(f[feasible])
     index = select_front(f, distinct_front(rec["nodes"], rec["alive"], front),
                          args.max_designs)
     fine = FineEvaluation(config, evaluator)

@@ -155,26 +155,35 @@ def test_pair_capacity_overflow_is_a_status():
     assert int(hist.contact.pair_overflow[k]) > 0
 
 
+def _block_over_disc(seed, press, slide, noise, ref):
+    """A 16 x 6 block over a frictional soft disc (gap 0.025 mm, dhat 0.05 mm), lowered by
+    ``press`` and slid by ``slide`` (mm) with random jitter ``noise = (body, disc)`` (mm),
+    friction lagged at 0.9 u and the reference state ``ref * u``: ``(layer, u, data)``."""
+    mesh = StructuredMesh(16, 6, 8.0, 3.0, -4.0, 0.0)
+    disc = SoftDisc((0.0, -5.025), 5.0, SOFT, n_radial=8, mu=0.5)
+    layer = ContactLayer.create(mesh, ContactModel((FAR_WALL,), soft=disc), BODY)
+    n1, n2 = mesh.n_dofs, disc.mesh.n_dofs
+    rng = np.random.default_rng(seed)
+    u = np.zeros(n1 + n2)
+    u[0:n1:2] = slide
+    u[1:n1:2] = -press + rng.normal(0.0, noise[0], n1 // 2)
+    u[n1:] = rng.normal(0.0, noise[1], n2)
+    u = jnp.asarray(u)
+    data = layer.init_data(jnp.ones(mesh.shape), jnp.zeros(n1 + n2), jnp.float64)[0]
+    data["contact"]["kappa"] = jnp.asarray(300.0)
+    data = layer.lagged(0.9 * u, data)
+    data["contact"]["u_ref"] = ref * u
+    return layer, u, data
+
+
 def test_compacted_pairs_give_the_energy_of_all_pairs():
     """A block pressed to within dhat of the soft disc, with a lagged friction state: the
     energy and gradient over the compacted pairs equal the sum over all 16 x 32 segment pairs
     (the pair arithmetic broadcast over ``[S1, S2]``), and the step filter's candidates miss
     no pair a random step brings into contact (the step is safe)."""
-    mesh = StructuredMesh(16, 6, 8.0, 3.0, -4.0, 0.0)
-    disc = SoftDisc((0.0, -5.025), 5.0, SOFT, n_radial=8, mu=0.5)
-    model = ContactModel((FAR_WALL,), soft=disc)
-    layer = ContactLayer.create(mesh, model, BODY)
+    layer, u, data = _block_over_disc(0, press=0.03, slide=0.0, noise=(0.005, 0.003), ref=0.8)
     term = layer.soft
-    n1, n2 = mesh.n_dofs, disc.mesh.n_dofs
-    rng = np.random.default_rng(0)
-    u = np.zeros(n1 + n2)
-    u[1:n1:2] = -0.03 + rng.normal(0.0, 0.005, n1 // 2)
-    u[n1:] = rng.normal(0.0, 0.003, n2)
-    u = jnp.asarray(u)
-    data = layer.init_data(jnp.ones(mesh.shape), jnp.zeros(n1 + n2), jnp.float64)[0]
-    data["contact"]["kappa"] = jnp.asarray(300.0)
-    data = layer.lagged(0.9 * u, data)
-    data["contact"]["u_ref"] = 0.8 * u
+    n1, n2 = layer.mesh.n_dofs, term.obj.mesh.n_dofs
 
     def dense(x):
         c, s = data["contact"], data["soft"]
@@ -218,21 +227,9 @@ def test_soft_pair_hessians_are_exact_with_a_projected_fallback(press):
     energy (Newton's first tangent; the projected ones alone converge linearly where a pair
     has negative curvature), and the projected blocks, Newton's fallback, are positive
     semi-definite and differ from them."""
-    mesh = StructuredMesh(16, 6, 8.0, 3.0, -4.0, 0.0)
-    disc = SoftDisc((0.0, -5.025), 5.0, SOFT, n_radial=8, mu=0.5)
-    layer = ContactLayer.create(mesh, ContactModel((FAR_WALL,), soft=disc), BODY)
+    layer, u, data = _block_over_disc(1, press=press, slide=0.05, noise=(0.002, 0.002), ref=0.5)
     term = layer.soft
-    n1, n2 = mesh.n_dofs, disc.mesh.n_dofs
-    rng = np.random.default_rng(1)
-    u = np.zeros(n1 + n2)
-    u[0:n1:2] = 0.05  # slid along the disc
-    u[1:n1:2] = -press + rng.normal(0.0, 0.002, n1 // 2)
-    u[n1:] = rng.normal(0.0, 0.002, n2)
-    u = jnp.asarray(u)
-    data = layer.init_data(jnp.ones(mesh.shape), jnp.zeros(n1 + n2), jnp.float64)[0]
-    data["contact"]["kappa"] = jnp.asarray(300.0)
-    data = layer.lagged(0.9 * u, data)
-    data["contact"]["u_ref"] = 0.5 * u
+    n1, n2 = layer.mesh.n_dofs, term.obj.mesh.n_dofs
     assert int(term._pairs(u, data)[3]) >= 2
     hess = jax.jit(term.element_hessians)(u, data)
     edofs = np.asarray(layer.system.element_dofs)
