@@ -11,6 +11,11 @@ task, :mod:`pdns_jax.tasks`) and writes the run folder::
 
 Each generation is one jitted call (selection, variation, sharded evaluation, competition,
 truncation). Errors in the input give one line on stderr and a non-zero exit.
+
+Started as several processes with ``JAX_COORDINATOR_ADDRESS``, ``JAX_NUM_PROCESSES`` and
+``JAX_PROCESS_ID`` set (or as a SLURM job step of several tasks), the processes join
+(:mod:`pdns_jax.runtime.processes`), the evaluation is sharded over all their devices, and
+process 0 alone writes the run folder (docs/distributed.md).
 """
 
 from __future__ import annotations
@@ -18,10 +23,12 @@ from __future__ import annotations
 import contextlib
 import fcntl
 import json
+import os
 import signal
 import sys
 import threading
 import time
+import traceback
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -33,6 +40,7 @@ from jax.sharding import NamedSharding, PartitionSpec
 import pdns_jax
 from pdns_jax.design.genotype import Population, chain_population, random_population
 from pdns_jax.runtime import config as config_lib
+from pdns_jax.runtime import processes
 from pdns_jax.runtime.checkpoint import Checkpointer, CheckpointError
 from pdns_jax.runtime.cli import ArgumentParser
 from pdns_jax.runtime.parallel import design_mesh, shard_batch, use_cpu_devices
@@ -78,20 +86,26 @@ _EVALUATORS: dict = {}
 
 
 def evaluator(task):
-    """Jitted batched evaluation ``population -> Evaluation``, sharded over the local devices
-    along the population axis. It is compiled on its own (once per batch size and task), so
-    the initial population, every generation and a resume in the same process share one
-    compiled simulation. A task with an ``evaluation_cost`` has its designs dealt to the
+    """Jitted batched evaluation ``population -> Evaluation``, sharded over all devices (of
+    every process) along the population axis. It is compiled on its own (once per batch size
+    and task), so the initial population, every generation and a resume in the same process
+    share one compiled simulation. A task with an ``evaluation_cost`` has its designs dealt to the
     devices by that cost (:func:`~pdns_jax.runtime.parallel.shard_batch`)."""
     if task not in _EVALUATORS:
         cost = getattr(task, "evaluation_cost", None)
-        compiled = jax.jit(lambda population: shard_batch(
-            task.evaluate, population, None if cost is None else cost(population)))
         # Every call sees its input on all devices alike: the initial population comes from
         # the host, the offspring from the last generation's sharded outputs, and an input
-        # placed otherwise would compile the whole evaluation a second time.
+        # placed otherwise would compile the whole evaluation a second time. The output is
+        # replicated too, so that each process holds all of it (a run of several processes).
         everywhere = NamedSharding(design_mesh(), PartitionSpec())
-        _EVALUATORS[task] = lambda population: compiled(jax.device_put(population, everywhere))
+        compiled = jax.jit(lambda population: shard_batch(
+            task.evaluate, population, None if cost is None else cost(population)),
+            out_shardings=everywhere)
+        # Several processes: each places the population from its host copy (all alike).
+        host = (lambda tree: tree) if jax.process_count() == 1 else (
+            lambda tree: jax.tree_util.tree_map(np.asarray, tree))
+        _EVALUATORS[task] = lambda population: compiled(
+            jax.device_put(host(population), everywhere))
     return _EVALUATORS[task]
 
 
@@ -109,8 +123,8 @@ def initial_state(config, task, engine, evaluate, *, shape_only: bool = False) -
     pop = make(k_pop, task.space, n, config.genotype.n_init)
     init = jax.jit(lambda pop, ev: engine.init_evaluated(k_run, _tracked(pop, ev), ev.objectives,
                                                          ev.descriptors, ev.constraints))
-    if shape_only:
-        return jax.eval_shape(init, pop, jax.eval_shape(evaluate, pop))
+    if shape_only:  # the task's own evaluation has the sharded one's shapes
+        return jax.eval_shape(init, pop, jax.eval_shape(task.evaluate, pop))
     return init(pop, evaluate(pop))
 
 
@@ -238,8 +252,8 @@ class Stages:
 
 
 # Exit codes of ``python -m pdns_jax.run`` (README): one per class of failure.
-EXIT_OK, EXIT_IO, EXIT_CONFIG, EXIT_RUN_FOLDER, EXIT_CHECKPOINT, EXIT_INTERRUPTED = (
-    0, 1, 2, 3, 4, 130)
+EXIT_OK, EXIT_IO, EXIT_CONFIG, EXIT_RUN_FOLDER, EXIT_CHECKPOINT, EXIT_PROCESSES = 0, 1, 2, 3, 4, 5
+EXIT_INTERRUPTED = 130
 
 
 class RunFolderError(Exception):
@@ -333,36 +347,73 @@ def run(config, out: Path, *, resume: bool = False, stop_after: int | None = Non
     with the generation they took effect. ``stop_after`` ends the run after that many
     generations in total (for tests), as an interruption would. On Ctrl-C the state of the last
     finished generation is checkpointed and logged, and ``KeyboardInterrupt`` is raised.
+
+    Every process of a multi-process run calls this alike; the primary alone prepares, locks
+    and writes the folder (but for the checkpoints, which all save together).
     """
     with _Interrupt() as interrupt:
-        _prepare_folder(out, resume)
-        with _FolderLock(out):
+        lock = _FolderLock(out)
+
+        def claim():
+            _prepare_folder(out, resume)
+            lock.__enter__()
+
+        processes.on_primary(claim, failure)
+        try:
             return _locked_run(config, out, resume, stop_after, interrupt)
+        finally:
+            if processes.is_primary():
+                lock.__exit__()
+
+
+class _ResultsFile:
+    """The run's results file, open on the primary only (``writer``, None elsewhere): every
+    process calls :meth:`do` at the same points, the primary does the work, and every process
+    sees its outcome (:func:`~pdns_jax.runtime.processes.on_primary`)."""
+
+    def __init__(self):
+        self.writer: ResultsWriter | None = None
+
+    def do(self, fn):
+        """``fn(writer)`` on the primary; returns its result (None, a bool or an int)."""
+        return processes.on_primary(lambda: fn(self.writer), failure)
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.close()
+
+
+def _host(state: EngineState) -> EngineState:
+    """The state as host arrays: what the host side of a run (logging, progress, the final
+    front) reads, so that nothing there starts a computation over every process's devices."""
+    return jax.tree_util.tree_map(np.asarray, state)
 
 
 def _locked_run(config, out, resume, stop_after, interrupt) -> Path:
-    stages = Stages(config.run.progress)
+    stages = Stages(config.run.progress and processes.is_primary())
     changes = []
     if resume:
         changes = config_lib.resume_changes(config_lib.load(out / "config.toml"), config)
     task = make_task(config)
-    if not resume:
-        (out / "config.toml").write_text(config.to_toml(), encoding="utf-8")
     checkpoints = Checkpointer(out / "checkpoints")
-    engine, writer = build_engine(config, task), None
+    engine, results = build_engine(config, task), _ResultsFile()
     try:
-        state, writer = _start(config, task, engine, out, resume, changes, checkpoints, stages)
+        if not resume:
+            def write_config(_):
+                (out / "config.toml").write_text(config.to_toml(), encoding="utf-8")
+            results.do(write_config)
+        state = _start(config, task, engine, out, resume, changes, checkpoints, results,
+                       stages)
         return _loop(config, task, engine, state, out, stop_after, interrupt, checkpoints,
-                     writer, stages)
+                     results, stages)
     finally:  # also on errors: an open manager leaves orbax's event loop behind
         checkpoints.close()
-        if writer is not None:
-            writer.close()
+        results.close()
 
 
-def _start(config, task, engine, out, resume, changes, checkpoints, stages):
-    """The state to run from (the evaluated initial population or the latest checkpoint) and
-    the open results file."""
+def _start(config, task, engine, out, resume, changes, checkpoints, results, stages):
+    """The state to run from (the evaluated initial population or the latest checkpoint),
+    with the results file open."""
     evaluate = evaluator(task)
     if not resume:
         with stages(f"initial population: evaluating {config.algorithm.pop_size} designs "
@@ -371,91 +422,105 @@ def _start(config, task, engine, out, resume, changes, checkpoints, stages):
         attrs = {"config": config.to_toml(), "version": pdns_jax.__version__, "task": task.name,
                  "n_objectives": task.n_objectives, **task.hv_reference.attrs(),
                  "config_changes": "[]"}
-        writer = ResultsWriter(out / "results.h5", attrs=attrs, template=record(state))
-        try:
-            checkpoints.save(state, 0)
-            writer.append_generation(0, int(state.n_evals), record(state))
-        except BaseException:
-            writer.close()
-            raise
-        return state, writer
+        host = _host(state)
+
+        def create(_):
+            results.writer = ResultsWriter(out / "results.h5", attrs=attrs,
+                                           template=record(host))
+
+        results.do(create)
+        checkpoints.save(state, 0)
+        results.do(lambda w: w.append_generation(0, int(host.n_evals), record(host)))
+        return state
     state = checkpoints.restore(initial_state(config, task, engine, evaluate, shape_only=True))
-    generation = int(state.generation)
-    recorded = config_changes(load_attrs(out / "results.h5"))
-    recorded += [{"generation": generation, "key": k, "old": was, "new": now}
-                 for k, was, now in changes]
-    writer = ResultsWriter(out / "results.h5", template=record(state), keep_through=generation,
-                           attrs={"config": config.to_toml(),
-                                  "config_changes": json.dumps(recorded)})
-    try:
+    generation, host = int(state.generation), _host(state)
+
+    def reopen(_):  # every process has read config.toml before this (a collective)
+        recorded = config_changes(load_attrs(out / "results.h5"))
+        recorded += [{"generation": generation, "key": k, "old": was, "new": now}
+                     for k, was, now in changes]
+        results.writer = ResultsWriter(
+            out / "results.h5", template=record(host), keep_through=generation,
+            attrs={"config": config.to_toml(), "config_changes": json.dumps(recorded)})
+
+    results.do(reopen)
+
+    def catch_up(writer):
         if writer.last_generation != generation:  # the checkpoint's generation was not logged
-            writer.append_generation(generation, int(state.n_evals), record(state))
+            writer.append_generation(generation, int(host.n_evals), record(host))
         if changes:
             (out / "config.toml").write_text(config.to_toml(), encoding="utf-8")
-    except BaseException:
-        writer.close()
-        raise
-    for key, was, now in changes:
-        print(f"resume: {key} = {config_lib.toml_value(now)} (was {config_lib.toml_value(was)})"
-              f" from generation {generation}", file=sys.stderr)
-    return state, writer
+
+    results.do(catch_up)
+    if processes.is_primary():
+        for key, was, now in changes:
+            print(f"resume: {key} = {config_lib.toml_value(now)} (was "
+                  f"{config_lib.toml_value(was)}) from generation {generation}",
+                  file=sys.stderr)
+    return state
 
 
-def _loop(config, task, engine, state, out, stop_after, interrupt, checkpoints, writer,
+def _loop(config, task, engine, state, out, stop_after, interrupt, checkpoints, results,
           stages) -> Path:
     step = generation_fn(engine, evaluator(task))
     total = config.budget.generations if stop_after is None else min(stop_after,
                                                                      config.budget.generations)
-    progress = Progress(config.budget.generations, config.run.progress, task.hv_reference,
-                        state, start=stages.start)
+    progress = Progress(config.budget.generations, config.run.progress and processes.is_primary(),
+                        task.hv_reference, _host(state), start=stages.start)
 
-    logged = writer.last_generation  # the starting state is in the results already
+    logged = int(state.generation)  # the starting state is in the results already
 
-    def log(state):
+    def log(host):
         nonlocal logged
-        logged = int(state.generation)
-        writer.append_generation(logged, int(state.n_evals), record(state))
+        logged = int(host.generation)
+        results.do(lambda w: w.append_generation(logged, int(host.n_evals), record(host)))
 
     fine = FineEvaluation(config, evaluator) if config.fidelity.enabled else None
     every = config.fidelity.reevaluate_every
-    while int(state.generation) < total and not interrupt.requested:
+    stop = processes.any_process(interrupt.requested)
+    while int(state.generation) < total and not stop:
         state = step(state)
-        gen = int(state.generation)
-        progress.update(state)
+        host, gen = _host(state), int(state.generation)
+        progress.update(host)
         due = fine is not None and every and gen % every == 0
         if gen % config.run.log_every == 0 or gen == total or due:
-            log(state)  # a re-evaluated generation is logged: /fidelity's slots refer to it
+            log(host)  # a re-evaluated generation is logged: /fidelity's slots refer to it
         if due:
             # before the checkpoint: a resume from it never lacks this generation's rows
-            reevaluate(fine, state, writer, stages)
+            reevaluate(fine, host, results, stages)
         if gen % config.run.checkpoint_every == 0 or gen == total:
             checkpoints.save(state, gen)
+        stop = processes.any_process(interrupt.requested)
     progress.close()
-    if interrupt.requested:
-        checkpoints.save(state, int(state.generation))
-        if logged != int(state.generation):
-            log(state)
-        print(f"interrupted: state of generation {int(state.generation)} saved in {out}; "
-              "continue with --resume", file=sys.stderr)
+    host = _host(state)
+    if stop:
+        checkpoints.save(state, int(host.generation))
+        if logged != int(host.generation):
+            log(host)
+        if processes.is_primary():
+            print(f"interrupted: state of generation {int(host.generation)} saved in {out}; "
+                  "continue with --resume", file=sys.stderr)
         raise KeyboardInterrupt
-    if int(state.generation) >= config.budget.generations:
+    if int(host.generation) >= config.budget.generations:
         rows = None
-        if fine is not None:
-            done = writer.fidelity_generation == int(state.generation)
-            rows = writer.fidelity_rows() if done else reevaluate(fine, state, writer, stages)
-        finish(task, state, writer, out, stages, fine_rows=rows)
+        if fine is not None and not results.do(
+                lambda w: w.fidelity_generation == int(host.generation)):
+            rows = reevaluate(fine, host, results, stages)
+        results.do(lambda w: finish(task, host, w, out, stages, fine_rows=(
+            None if fine is None else rows if rows is not None else w.fidelity_rows())))
     return out
 
 
-def reevaluate(fine: FineEvaluation, state: EngineState, writer: ResultsWriter,
+def reevaluate(fine: FineEvaluation, state: EngineState, results: _ResultsFile,
                stages: Stages) -> dict:
-    """Simulate the state's front again on the fine mesh and append it to the results."""
+    """Simulate the (host) state's front again on the fine mesh (every process) and append
+    it to the results."""
     n_front = int(np.asarray(front_mask(state)).sum())
     with stages(f"generation {int(state.generation)}: up to {fine.cap} distinct of {n_front} "
                 f"front designs on the fine mesh ({fine.config.task.nelx} x "
                 f"{fine.config.task.nely})"):
         rows = fine.front_rows(state)
-    writer.append_fidelity(int(state.generation), rows)
+    results.do(lambda w: w.append_fidelity(int(state.generation), rows))
     return rows
 
 
@@ -492,6 +557,33 @@ def finish(task, state: EngineState, writer: ResultsWriter, out: Path,
         plot_run(out)
 
 
+def failure(err: BaseException) -> tuple[int, str] | None:
+    """How ``err`` ends the job: ``(exit code, line for stderr)`` (an empty line: nothing to
+    add), or None for an error that is a defect (it propagates with its traceback). In a run
+    of several processes every error ends the job: a defect, or the failed collective of a
+    process whose partner stopped, is :data:`EXIT_PROCESSES` with its traceback printed."""
+    if isinstance(err, KeyboardInterrupt):
+        return EXIT_INTERRUPTED, ""
+    if isinstance(err, processes.RelayedFailure):
+        return err.code, err.line
+    if isinstance(err, processes.ProcessError):
+        return EXIT_PROCESSES, f"error: {err}"
+    for kind, code in ((config_lib.ConfigError, EXIT_CONFIG), (RunFolderError, EXIT_RUN_FOLDER),
+                       (CheckpointError, EXIT_CHECKPOINT)):
+        if isinstance(err, kind):
+            return code, f"error: {err}"
+    if isinstance(err, OSError):  # disk full, permissions, an unreadable results file
+        where = f": {err.filename}" if err.filename else ""
+        return EXIT_IO, f"error: {err.strerror or err}{where}"
+    if jax.distributed.is_initialized():  # a stopped process fails the others' collectives
+        first = str(err).splitlines()[0] if str(err) else ""
+        return EXIT_PROCESSES, (f"error: process {jax.process_index()} of "
+                                f"{jax.process_count()} stopped the run ({type(err).__name__}: "
+                                f"{first}); once every process has ended, continue with "
+                                "--resume")
+    return None
+
+
 def main(argv=None) -> int:
     parser = ArgumentParser(prog="python -m pdns_jax.run", description=__doc__.split(
         "\n")[0])
@@ -505,25 +597,32 @@ def main(argv=None) -> int:
         config = config_lib.load(args.config, args.set)
         out = Path(args.out or config.run.out)
         use_cpu_devices(config.run.cpu_devices)
-        print(config.to_toml())
-        print(f"run folder: {out}  devices: {jax.device_count()} x {jax.devices()[0].platform}")
+        n_processes = processes.join()
+        if processes.is_primary():
+            print(config.to_toml())
+            over = f" in {n_processes} processes" if n_processes > 1 else ""
+            print(f"run folder: {out}  devices: {jax.device_count()} x "
+                  f"{jax.devices()[0].platform}{over}")
         run(config, out, resume=args.resume)
-    except KeyboardInterrupt:
-        return EXIT_INTERRUPTED
-    except config_lib.ConfigError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return EXIT_CONFIG
-    except RunFolderError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return EXIT_RUN_FOLDER
-    except CheckpointError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return EXIT_CHECKPOINT
-    except OSError as err:  # disk full, permissions, an unreadable results file
-        where = f": {err.filename}" if err.filename else ""
-        print(f"error: {err.strerror or err}{where}", file=sys.stderr)
-        return EXIT_IO
-    print(f"done: {out}")
+    except BaseException as err:  # noqa: BLE001 - what failure() does not know propagates
+        described = failure(err)
+        if described is None:
+            raise
+        code, line = described
+        if code == EXIT_PROCESSES and not isinstance(err, processes.ProcessError):
+            traceback.print_exc()
+        if line:
+            print(line, file=sys.stderr)
+        if jax.distributed.is_initialized():
+            # Without JAX's shutdown barrier, which would wait for a process that is gone (or
+            # stuck in a collective with this one) and then abort: the others' collectives
+            # fail at once, and each process ends with its code.
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(code)
+        return code
+    if processes.is_primary():
+        print(f"done: {out}")
     return EXIT_OK
 
 

@@ -7,6 +7,9 @@ altered checkpoint is reported by file name before orbax reads anything (a faile
 orbax's concurrent restore leaves its other reads to fail noisily on a closed event loop).
 Restoring needs a template state of the same structure (the state a fresh ``init`` gives); a
 missing, empty or unreadable checkpoint raises :class:`CheckpointError`, never a silent restart.
+
+In a run of several processes every process saves and restores together (orbax writes each
+array once, from the process that holds it); process 0 alone writes the digests.
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ from etils import epath
 from jax.sharding import NamedSharding, PartitionSpec
 
 from pdns_jax.runtime.parallel import design_mesh
+from pdns_jax.runtime.processes import on_primary
 
 
 class CheckpointError(RuntimeError):
@@ -66,15 +70,19 @@ class Checkpointer:
             return
         self._manager.save(generation, args=ocp.args.StandardSave(state), force=True)
         self._manager.wait_until_finished()
-        self.digests.mkdir(exist_ok=True)
-        digest = self.digests / f"{generation}.json"
-        digest.with_suffix(".tmp").write_text(
-            json.dumps(_files(self.directory / str(generation))), encoding="utf-8")
-        digest.with_suffix(".tmp").replace(digest)
         kept = {str(s) for s in self._manager.all_steps()}
-        for old in self.digests.glob("*.json"):
-            if old.stem not in kept:
-                old.unlink()
+
+        def write_digest():  # one process writes it (all have saved their shards)
+            self.digests.mkdir(exist_ok=True)
+            digest = self.digests / f"{generation}.json"
+            digest.with_suffix(".tmp").write_text(
+                json.dumps(_files(self.directory / str(generation))), encoding="utf-8")
+            digest.with_suffix(".tmp").replace(digest)
+            for old in self.digests.glob("*.json"):
+                if old.stem not in kept:
+                    old.unlink()
+
+        on_primary(write_digest)
 
     def latest(self) -> int | None:
         return self._manager.latest_step()
@@ -133,9 +141,9 @@ class Checkpointer:
             raise CheckpointError(f"no checkpoint {generation} in {self.directory} (have {steps})")
         self._verify(generation)
         self._check_shapes(generation, template)
-        # Restored replicated over this process's devices, as the run places its state,
-        # whatever the devices it was saved from: a run may resume with another device
-        # count (run.cpu_devices).
+        # Restored replicated over every device (of every process), as the run places its
+        # state, whatever the devices it was saved from: a run may resume with another
+        # device or process count.
         device = NamedSharding(design_mesh(), PartitionSpec())
 
         def abstract_leaf(x):
