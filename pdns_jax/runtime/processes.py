@@ -2,8 +2,8 @@
 
 A run started as several processes (on one host or many) joins them when the settings are in
 the environment: ``JAX_COORDINATOR_ADDRESS`` (``host:port`` of process 0),
-``JAX_NUM_PROCESSES`` and ``JAX_PROCESS_ID``, or a SLURM job step of more than one task
-(``jax.distributed.initialize()`` reads SLURM's own variables). Every process then runs the
+``JAX_NUM_PROCESSES`` and ``JAX_PROCESS_ID``, or a SLURM job step (``srun``) of more than one
+task (``jax.distributed.initialize()`` reads SLURM's own variables). Every process then runs the
 same program: ``jax.devices()`` spans all of them, each generation's evaluation is sharded
 over every device, and the engine state is replicated, so each process holds the same state.
 
@@ -47,8 +47,14 @@ class RelayedFailure(Exception):
         self.code, self.line = code, line
 
 
+_SLURM = ("SLURM_JOB_ID", "SLURM_STEP_NODELIST", "SLURM_PROCID", "SLURM_LOCALID")
+
+
 def _slurm_tasks(env) -> int:
-    return int(env.get("SLURM_NTASKS", "1") or 1) if "SLURM_JOB_ID" in env else 1
+    """The task count of the SLURM job step this runs in (1 outside ``srun``)."""
+    if not all(name in env for name in _SLURM):
+        return 1
+    return int(env.get("SLURM_STEP_NUM_TASKS") or env.get("SLURM_NTASKS") or 1)
 
 
 def join(env=None) -> int:
