@@ -10,7 +10,8 @@ compile and ``--repeats`` times timed; process 0 reports the median.
 Usage::
 
     PYTHONPATH=. python benchmarks/process_scaling.py --designs benchmarks/data/grasp_designs.npz \\
-        --config configs/grasp_small.toml --set 'scenario=...' --n 16 --processes 1 2 4 \\
+        --config configs/grasp_1obj_f1.toml --set task.nelx=50 --set task.nely=26 \\
+        --set grasp.soft_radial=6 --n 21 --repeats 3 --processes 1 2 4 \\
         --out benchmarks/results/process_scaling.json
 """
 

@@ -95,16 +95,17 @@ def evaluator(task):
         cost = getattr(task, "evaluation_cost", None)
         # Every call sees its input on all devices alike: the initial population comes from
         # the host, the offspring from the last generation's sharded outputs, and an input
-        # placed otherwise would compile the whole evaluation a second time. The output is
-        # replicated too, so that each process holds all of it (a run of several processes).
+        # placed otherwise would compile the whole evaluation a second time.
         everywhere = NamedSharding(design_mesh(), PartitionSpec())
-        compiled = jax.jit(lambda population: shard_batch(
-            task.evaluate, population, None if cost is None else cost(population)),
-            out_shardings=everywhere)
-        # Several processes: each places the population from its host copy (all alike).
-        host = (lambda tree: tree) if jax.process_count() == 1 else (
-            lambda tree: jax.tree_util.tree_map(np.asarray, tree))
-        _EVALUATORS[task] = lambda population: compiled(
+        evaluate = jax.jit(lambda population: shard_batch(
+            task.evaluate, population, None if cost is None else cost(population)))
+        host = lambda tree: tree  # noqa: E731
+        if jax.process_count() > 1:
+            # Several processes: each places the population from its host copy (all alike),
+            # and the output is replicated, so that each process holds all of it.
+            evaluate = jax.jit(evaluate, out_shardings=everywhere)
+            host = lambda tree: jax.tree_util.tree_map(np.asarray, tree)  # noqa: E731
+        _EVALUATORS[task] = lambda population: evaluate(
             jax.device_put(host(population), everywhere))
     return _EVALUATORS[task]
 
@@ -351,19 +352,13 @@ def run(config, out: Path, *, resume: bool = False, stop_after: int | None = Non
     Every process of a multi-process run calls this alike; the primary alone prepares, locks
     and writes the folder (but for the checkpoints, which all save together).
     """
-    with _Interrupt() as interrupt:
-        lock = _FolderLock(out)
-
+    with _Interrupt() as interrupt, contextlib.ExitStack() as held:
         def claim():
             _prepare_folder(out, resume)
-            lock.__enter__()
+            held.enter_context(_FolderLock(out))
 
         processes.on_primary(claim, failure)
-        try:
-            return _locked_run(config, out, resume, stop_after, interrupt)
-        finally:
-            if processes.is_primary():
-                lock.__exit__()
+        return _locked_run(config, out, resume, stop_after, interrupt)
 
 
 class _ResultsFile:
@@ -384,8 +379,11 @@ class _ResultsFile:
 
 
 def _host(state: EngineState) -> EngineState:
-    """The state as host arrays: what the host side of a run (logging, progress, the final
-    front) reads, so that nothing there starts a computation over every process's devices."""
+    """What the host side of a run (logging, progress, the final front) reads: with several
+    processes a host copy of the state, so that nothing there starts a computation over every
+    process's devices; with one the state itself."""
+    if jax.process_count() == 1:
+        return state
     return jax.tree_util.tree_map(np.asarray, state)
 
 
@@ -395,7 +393,7 @@ def _locked_run(config, out, resume, stop_after, interrupt) -> Path:
     if resume:
         changes = config_lib.resume_changes(config_lib.load(out / "config.toml"), config)
     task = make_task(config)
-    checkpoints = Checkpointer(out / "checkpoints")
+    checkpoints = Checkpointer(out / "checkpoints", describe=failure)
     engine, results = build_engine(config, task), _ResultsFile()
     try:
         if not resume:
@@ -500,7 +498,7 @@ def _loop(config, task, engine, state, out, stop_after, interrupt, checkpoints, 
         if processes.is_primary():
             print(f"interrupted: state of generation {int(host.generation)} saved in {out}; "
                   "continue with --resume", file=sys.stderr)
-        raise KeyboardInterrupt
+        raise processes.agreed(KeyboardInterrupt())
     if int(host.generation) >= config.budget.generations:
         rows = None
         if fine is not None and not results.do(
@@ -578,10 +576,17 @@ def failure(err: BaseException) -> tuple[int, str] | None:
     if jax.distributed.is_initialized():  # a stopped process fails the others' collectives
         first = str(err).splitlines()[0] if str(err) else ""
         return EXIT_PROCESSES, (f"error: process {jax.process_index()} of "
-                                f"{jax.process_count()} stopped the run ({type(err).__name__}: "
-                                f"{first}); once every process has ended, continue with "
-                                "--resume")
+                                f"{jax.process_count()}: the run stopped ({type(err).__name__}: "
+                                f"{first}); another process may have ended; once every process "
+                                "has ended, continue with --resume")
     return None
+
+
+def _ends_every_process(err: BaseException) -> bool:
+    """Whether every process of the run ends with ``err`` at the same point: agreed through
+    the processes, or met alike by all (the configuration, the run folder, a checkpoint)."""
+    return processes.is_agreed(err) or isinstance(
+        err, (config_lib.ConfigError, RunFolderError, CheckpointError, processes.ProcessError))
 
 
 def main(argv=None) -> int:
@@ -609,14 +614,16 @@ def main(argv=None) -> int:
         if described is None:
             raise
         code, line = described
-        if code == EXIT_PROCESSES and not isinstance(err, processes.ProcessError):
+        if code == EXIT_PROCESSES and not _ends_every_process(err):
             traceback.print_exc()
         if line:
             print(line, file=sys.stderr)
-        if jax.distributed.is_initialized():
-            # Without JAX's shutdown barrier, which would wait for a process that is gone (or
-            # stuck in a collective with this one) and then abort: the others' collectives
-            # fail at once, and each process ends with its code.
+        if jax.distributed.is_initialized() and not _ends_every_process(err):
+            # This process alone fails: without JAX's shutdown barrier, which would wait for
+            # the others (in a collective with this one, or gone) and then abort, so their
+            # next collective fails at once and each ends with its code. (All alive and
+            # ending alike, they pass the barrier: process 0, which holds JAX's coordination
+            # service, must not leave before the others.)
             sys.stdout.flush()
             sys.stderr.flush()
             os._exit(code)

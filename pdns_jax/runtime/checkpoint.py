@@ -55,8 +55,11 @@ def _names(path) -> tuple[str, ...]:
 class Checkpointer:
     """Numbered checkpoints (by generation) in ``directory``, keeping the ``max_to_keep`` latest."""
 
-    def __init__(self, directory, max_to_keep: int = 3):
+    def __init__(self, directory, max_to_keep: int = 3, describe=None):
+        """``describe``: how a failure of process 0's digest write reads on the other
+        processes of a run (:func:`~pdns_jax.runtime.processes.on_primary`)."""
         self.directory = Path(directory).absolute()
+        self._describe = describe
         self.digests = self.directory / "digests"
         self._manager = ocp.CheckpointManager(
             self.directory,
@@ -82,7 +85,7 @@ class Checkpointer:
                 if old.stem not in kept:
                     old.unlink()
 
-        on_primary(write_digest)
+        on_primary(write_digest, self._describe)
 
     def latest(self) -> int | None:
         return self._manager.latest_step()

@@ -72,10 +72,13 @@ _FORCED = re.compile(r"--xla_force_host_platform_device_count=(\d+)")
 
 # XLA's CPU collectives abort the process (SIGABRT) when one device waits more than 40 s for
 # another at a collective, and the gather of a batch's rows is one: a device whose designs
-# are slower than the other's by that much would end the run. Seconds, -1 for never.
+# are slower than the other's by that much would end the run. Between processes (gloo) a
+# collective fails after 30 min by default: a process whose designs take that much longer
+# than another's would end a run of several processes. Seconds, -1 for never.
 COLLECTIVE_WAITS = {
     "xla_cpu_collective_call_terminate_timeout_seconds": -1,  # never abort a waiting device
     "xla_cpu_collective_call_warn_stuck_timeout_seconds": 3600,  # log a wait of an hour
+    "xla_cpu_collective_timeout_seconds": 7 * 24 * 3600,  # gloo: a week
 }
 
 
@@ -97,10 +100,12 @@ def use_cpu_devices(n: int = 0) -> int:
     if n < 0:
         raise ValueError(f"cpu devices must be >= 0 (0: one per core), got {n}")
     forced = _FORCED.search(os.environ.get("XLA_FLAGS", ""))
-    want = int(forced.group(1)) if forced else (n or os.cpu_count() or 1)
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (
+        os.cpu_count() or 1)  # the cores this process may use (a SLURM allocation, taskset)
+    want = int(forced.group(1)) if forced else (n or cores)
     if xla_bridge.backends_are_initialized():
         return jax.local_device_count("cpu") if jax.default_backend() == "cpu" else want
-    threads = max(os.cpu_count() or 1, want) + want
+    threads = max(cores, want) + want
     if int(os.environ.get("NPROC", "0") or 0) < threads:
         os.environ["NPROC"] = str(threads)
     flags = os.environ.get("XLA_FLAGS", "")

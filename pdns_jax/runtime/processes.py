@@ -21,15 +21,12 @@ import os
 import jax
 import numpy as np
 
-__all__ = ["ProcessError", "RelayedFailure", "any_process", "join", "on_primary",
-           "is_primary"]
+__all__ = ["ProcessError", "RelayedFailure", "agreed", "any_process", "is_agreed",
+           "is_primary", "join", "on_primary"]
 
 SETTINGS = ("JAX_COORDINATOR_ADDRESS", "JAX_NUM_PROCESSES", "JAX_PROCESS_ID")
 
-# How long a process waits for the others to join, and how long the processes wait for each
-# other at the end (process 0 writes the final front and plots alone meanwhile), in seconds.
-JOIN_TIMEOUT_S = 300
-SHUTDOWN_TIMEOUT_S = 3600
+JOIN_TIMEOUT_S = 300  # how long a process waits for the others to join
 
 _TEXT_BYTES = 2048  # a relayed failure's message, truncated to this many UTF-8 bytes
 
@@ -47,6 +44,19 @@ class RelayedFailure(Exception):
         self.code, self.line = code, line
 
 
+def agreed(err: BaseException) -> BaseException:
+    """Mark ``err`` as ending every process alike (each raises it, or its relay, at the same
+    point); returns it."""
+    err.every_process = True
+    return err
+
+
+def is_agreed(err: BaseException) -> bool:
+    """Whether every process ends with ``err`` (or its relay) at the same point, so that all
+    of them are alive to pass JAX's shutdown barrier together."""
+    return isinstance(err, RelayedFailure) or getattr(err, "every_process", False)
+
+
 _SLURM = ("SLURM_JOB_ID", "SLURM_STEP_NODELIST", "SLURM_PROCID", "SLURM_LOCALID")
 
 
@@ -54,7 +64,11 @@ def _slurm_tasks(env) -> int:
     """The task count of the SLURM job step this runs in (1 outside ``srun``)."""
     if not all(name in env for name in _SLURM):
         return 1
-    return int(env.get("SLURM_STEP_NUM_TASKS") or env.get("SLURM_NTASKS") or 1)
+    tasks = env.get("SLURM_STEP_NUM_TASKS") or env.get("SLURM_NTASKS") or "1"
+    try:
+        return int(tasks)
+    except ValueError:
+        raise ProcessError(f"SLURM's task count must be an integer, got {tasks!r}") from None
 
 
 def join(env=None) -> int:
@@ -95,8 +109,7 @@ def join(env=None) -> int:
     jax.config.update("jax_cpu_collectives_implementation", "gloo")
     try:
         jax.distributed.initialize(address, count, index,
-                                   initialization_timeout=JOIN_TIMEOUT_S,
-                                   shutdown_timeout_seconds=SHUTDOWN_TIMEOUT_S)
+                                   initialization_timeout=JOIN_TIMEOUT_S)
     except Exception as err:  # the runtime raises several types for a failed join
         first = str(err).splitlines()[0] if str(err) else type(err).__name__
         raise ProcessError(f"could not join the run's processes at {address or 'SLURM'}: "
@@ -125,12 +138,12 @@ def any_process(flag: bool) -> bool:
 
 def on_primary(fn, describe=None):
     """``fn()`` on the primary only; every process returns its result, which must be
-    ``None``, a bool or an int (every process must call this at the same point).
+    ``None``, a bool or an int of 64 bits (every process must call this at the same point).
 
     Should ``fn`` raise, the primary raises it again and every other process raises
     :class:`RelayedFailure` with ``describe(err)``, the ``(exit code, line)`` the primary's
     failure ends the run with (``describe`` returns ``None`` for a failure it does not know:
-    code 1 and the exception's first line).
+    code 1 and the exception's first line); both are :func:`agreed`.
     """
     if jax.process_count() == 1:
         return fn()
@@ -141,22 +154,30 @@ def on_primary(fn, describe=None):
             if not isinstance(result, (type(None), bool, int, np.integer, np.bool_)):
                 raise TypeError(f"on_primary relays None, a bool or an int, got "
                                 f"{type(result).__name__}")
+            if not -2**63 <= int(result or 0) < 2**63:
+                raise OverflowError(f"on_primary relays an int of 64 bits, got {result}")
         except BaseException as err:  # noqa: BLE001 - relayed, then raised again below
             failure = err
-    code, line = 0, ""
-    if failure is not None:
-        described = describe(failure) if describe is not None else None
-        first = str(failure).splitlines()[0] if str(failure) else type(failure).__name__
-        code, line = described or (1, f"error: {type(failure).__name__}: {first}")
-    kind = {type(None): 0, bool: 1, np.bool_: 1}.get(type(result), 2)
-    text = np.zeros(_TEXT_BYTES, np.uint8)
-    raw = line.encode()[:_TEXT_BYTES]
-    text[:len(raw)] = np.frombuffer(raw, np.uint8)
-    head = np.array([code, kind, int(result or 0)], np.int64)
-    every = _gather(np.concatenate([head, text.astype(np.int64)]))
+    message = np.zeros(3 + _TEXT_BYTES, np.int64)  # code, kind of result, value, the line
+    try:
+        code, line = 0, ""
+        if failure is not None:
+            first = str(failure).splitlines()[0] if str(failure) else ""
+            code, line = (describe(failure) if describe is not None else None) or (
+                1, f"error: {type(failure).__name__}: {first}")
+            code = code or 1  # a failure never reads as success elsewhere
+        kind = {type(None): 0, bool: 1, np.bool_: 1}.get(type(result), 2)
+        raw = np.frombuffer(line.encode()[:_TEXT_BYTES], np.uint8)
+        message[:3] = code, kind, int(result or 0)
+        message[3:3 + raw.size] = raw
+    except Exception as err:  # noqa: BLE001 - the primary's description failed: a failure
+        message[:] = 0
+        message[0] = 1
+        failure = failure or err
+    every = _gather(message)
     code, kind, value = (int(v) for v in every[0, :3])
     if failure is not None:
-        raise failure
+        raise agreed(failure)
     if code:
         line = bytes(every[0, 3:].astype(np.uint8)).rstrip(b"\0").decode(errors="replace")
         raise RelayedFailure(code, line)

@@ -1,8 +1,9 @@
 """A run spread over several processes (``jax.distributed``, CPU devices meeting through gloo):
 two local processes of one CPU device each give, bit for bit, what one process of two CPU
-devices gives (the same mesh of two devices), for the MBB task and for a grasp run; a resume
-of a two-process run, by two processes or by one, continues it bit for bit; failures end every
-process with the same code."""
+devices gives (the same mesh of two devices), for the MBB task (with a second fidelity) and for
+a grasp run; a resume of a two-process run, by two processes or by one, continues it bit for
+bit; failures end every process with the same code; ``on_primary`` relays values and
+failures."""
 
 import os
 import shutil
@@ -10,6 +11,7 @@ import signal
 import socket
 import subprocess
 import sys
+import textwrap
 import time
 from pathlib import Path
 
@@ -22,7 +24,11 @@ from pdns_jax.runtime.results import load
 ROOT = Path(__file__).parents[2]
 TINY = ["task.nelx=16", "task.nely=6", "genotype.n_max=10", "genotype.n_init=6",
         "genotype.d_max=0.5", "algorithm.pop_size=8", "algorithm.n_offspring=8",
-        "budget.generations=3", "run.checkpoint_every=1", "run.progress=false"]
+        "budget.generations=3", "run.checkpoint_every=1", "run.progress=false",
+        # a second fidelity: re-evaluated at generation 2 and at the end (tests/runtime/
+        # test_fidelity.py), so its rows and the end's choice pass between the processes
+        "fidelity.final_nelx=32", "fidelity.final_nely=12", "fidelity.reevaluate_every=2",
+        "fidelity.max_designs=3", "task.volume_objective=true"]
 GRASP = """
 [task]
 name = "grasp"
@@ -135,6 +141,7 @@ def test_two_processes_give_the_one_process_run_bit_for_bit(one_process, tmp_pat
     assert_same_records(one_process, out)
     res = load(out)
     assert len(res["generations"]) == 4 and res["front"] is not None
+    assert sorted(set(res["fidelity"]["generation"].tolist())) == [2, 3]
     assert sorted(p.name for p in (out / "checkpoints").iterdir()) == [
         "1", "2", "3", "digests"]
     assert (out / "plots" / "front.png").exists()
@@ -210,7 +217,7 @@ def test_failures_end_every_process_alike(one_process, tmp_path):
                 procs[1].wait()
                 t0 = time.time()
                 code, _, err = finish(procs[:1], timeout=120)[0]
-                assert code == 5 and "of 2 stopped the run" in err, err[-2000:]
+                assert code == 5 and "error: process 0 of 2: the run stopped" in err, err[-2000:]
                 assert time.time() - t0 < 60  # at its next collective, not a timeout
         finally:
             for proc in procs:
@@ -255,3 +262,45 @@ def test_a_bad_process_setting_is_exit_5_on_the_command_line(tmp_path):
     assert proc.stderr.strip().splitlines()[-1] == (
         "error: a multi-process run needs all of JAX_COORDINATOR_ADDRESS, JAX_NUM_PROCESSES, "
         "JAX_PROCESS_ID; JAX_COORDINATOR_ADDRESS, JAX_PROCESS_ID not set")
+
+
+RELAY = textwrap.dedent("""
+    import sys
+    from pdns_jax.runtime import processes
+    processes.join()
+    import jax
+    primary = processes.is_primary()
+    values = [processes.on_primary(lambda v=v: v) for v in (None, True, False, 7, -2**40)]
+    assert values == [None, True, False, 7, -2**40], values
+    assert [type(v) for v in values[1:]] == [bool, bool, int, int]
+    assert processes.any_process(not primary) and not processes.any_process(False)
+    line = "error: é" + "x" * 3000  # longer than the relay holds, not ASCII
+
+    def fail():
+        raise OSError(line)
+
+    try:
+        processes.on_primary(fail, lambda err: (7, str(err)))
+    except processes.RelayedFailure as err:
+        assert not primary and err.code == 7 and processes.is_agreed(err)
+        assert len(err.line.encode()) == 2048 and line.startswith(err.line), err.line[:20]
+    except OSError as err:
+        assert primary and processes.is_agreed(err)
+    try:
+        processes.on_primary(lambda: 1.5)  # not relayable: a failure on every process
+    except processes.RelayedFailure as err:
+        assert not primary and err.code == 1 and "TypeError" in err.line, err.line
+    except TypeError:
+        assert primary
+    print("relayed", jax.process_index(), flush=True)
+""")
+
+
+def test_on_primary_relays_values_and_failures_between_two_processes():
+    port = free_port()
+    procs = [subprocess.Popen([sys.executable, "-c", RELAY], env=environment(
+        JAX_COORDINATOR_ADDRESS=f"127.0.0.1:{port}", JAX_NUM_PROCESSES="2",
+        JAX_PROCESS_ID=str(i)), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        for i in range(2)]
+    for i, (code, out, err) in enumerate(finish(procs, timeout=180)):
+        assert code == 0 and f"relayed {i}" in out, err[-3000:]
