@@ -61,10 +61,11 @@ _SLURM = ("SLURM_JOB_ID", "SLURM_STEP_NODELIST", "SLURM_PROCID", "SLURM_LOCALID"
 
 
 def _slurm_tasks(env) -> int:
-    """The task count of the SLURM job step this runs in (1 outside ``srun``)."""
+    """The task count of the SLURM job step this runs in (1 outside ``srun``, which alone sets
+    ``SLURM_STEP_NUM_TASKS``: a batch script's own step is one process)."""
     if not all(name in env for name in _SLURM):
         return 1
-    tasks = env.get("SLURM_STEP_NUM_TASKS") or env.get("SLURM_NTASKS") or "1"
+    tasks = env.get("SLURM_STEP_NUM_TASKS") or "1"
     try:
         return int(tasks)
     except ValueError:

@@ -247,7 +247,9 @@ def test_one_process_needs_no_joining():
     slurm = {"SLURM_JOB_ID": "7", "SLURM_STEP_NODELIST": "node1", "SLURM_PROCID": "0",
              "SLURM_LOCALID": "0"}
     assert processes.join({**slurm, "SLURM_STEP_NUM_TASKS": "1", "SLURM_NTASKS": "4"}) == 1
-    assert processes.join({"SLURM_JOB_ID": "7", "SLURM_NTASKS": "4"}) == 1  # not in srun
+    assert processes.join({**slurm, "SLURM_NTASKS": "4"}) == 1  # a batch step, not srun
+    with pytest.raises(processes.ProcessError, match="task count must be an integer"):
+        processes.join({**slurm, "SLURM_STEP_NUM_TASKS": "four"})
     assert processes.join({"JAX_COORDINATOR_ADDRESS": "127.0.0.1:1234",
                            "JAX_NUM_PROCESSES": "1", "JAX_PROCESS_ID": "0"}) == 1
     assert processes.on_primary(lambda: 7) == 7 and processes.any_process(True)
