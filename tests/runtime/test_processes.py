@@ -84,7 +84,7 @@ def start(out, config, sets, n_processes, *, resume=False, devices=1):
     return procs
 
 
-def finish(procs, timeout=600):
+def finish(procs, timeout=900):
     """``[(exit code, stdout, stderr)]`` of every process, each bounded by ``timeout`` s."""
     done = []
     try:
@@ -170,9 +170,8 @@ def test_a_grasp_run_in_two_processes_equals_one_process(tmp_path):
     config = tmp_path / "grasp.toml"
     config.write_text(GRASP)
     one, two = tmp_path / "one", tmp_path / "two"
-    for code, _, err in finish(start(one, config, [], 1, devices=2)
-                               + start(two, config, [], 2)):
-        assert code == 0, err[-3000:]
+    run_ok(one, config, [], 1, devices=2)  # one after the other: each compiles for a minute
+    run_ok(two, config, [], 2)
     assert_same_records(one, two)
     front = load(two)["front"]
     assert front["extras"]["histories"]["f1"]["t"].shape[0] == front["objectives"].shape[0]
