@@ -3,5 +3,6 @@ devices.
 
 ``config`` (the validated TOML configuration), ``checkpoint`` (orbax checkpoints with digests),
 ``results`` (the append-only HDF5 results file), ``parallel`` (devices and sharded
-evaluation). It may import the design space, nothing above it.
+evaluation), ``processes`` (a run of several processes joined with ``jax.distributed``). It
+may import the design space, nothing above it.
 """
