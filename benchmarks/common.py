@@ -83,3 +83,17 @@ def timed(fn, *args):
     t1 = time.perf_counter()
     out = jax.block_until_ready(fn(*args))
     return out, t1 - t, time.perf_counter() - t1
+
+
+def timed_repeats(fn, arg, repeats):
+    """``(last result, first-call seconds (compile + run), [seconds of each of `repeats` warm
+    calls])`` of ``fn(arg)``."""
+    t = time.perf_counter()
+    out = jax.block_until_ready(fn(arg))
+    first = time.perf_counter() - t
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        out = jax.block_until_ready(fn(arg))
+        times.append(time.perf_counter() - t)
+    return out, first, times

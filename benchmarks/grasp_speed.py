@@ -138,15 +138,9 @@ def measure_population(args):
     task = make_task(config)
     saved = np.load(args.designs)
     pop = Population(jnp.asarray(saved["nodes"][: args.n]), jnp.asarray(saved["alive"][: args.n]))
-    evaluate = evaluator(task)
-    t = time.perf_counter()
-    jax.block_until_ready(evaluate(pop))
-    first = time.perf_counter() - t
-    times = []
-    for _ in range(args.repeats):
-        t = time.perf_counter()
-        ev = jax.block_until_ready(evaluate(pop))
-        times.append(time.perf_counter() - t)
+    from benchmarks.common import timed_repeats
+
+    ev, first, times = timed_repeats(evaluator(task), pop, args.repeats)
     n_sims = pop.nodes.shape[0] * len(task.scenarios)
     out = {"machine": f"{platform.machine()} {os.cpu_count()} cores", "jax": jax.__version__,
            "config": args.config, "set": args.set, "devices": jax.device_count(),

@@ -37,6 +37,7 @@ def worker(args) -> None:
     import jax.numpy as jnp
     import numpy as np
 
+    from benchmarks.common import timed_repeats
     from pdns_jax.design.genotype import Population
     from pdns_jax.run import evaluator
     from pdns_jax.runtime import config as config_lib
@@ -50,15 +51,7 @@ def worker(args) -> None:
     task = make_task(config)
     saved = np.load(args.designs)
     pop = Population(jnp.asarray(saved["nodes"][: args.n]), jnp.asarray(saved["alive"][: args.n]))
-    evaluate = evaluator(task)
-    t = time.perf_counter()
-    jax.block_until_ready(evaluate(pop))
-    first = time.perf_counter() - t
-    times = []
-    for _ in range(args.repeats):
-        t = time.perf_counter()
-        ev = jax.block_until_ready(evaluate(pop))
-        times.append(time.perf_counter() - t)
+    ev, first, times = timed_repeats(evaluator(task), pop, args.repeats)
     if processes.is_primary():
         median = float(np.median(times))
         print(json.dumps({
