@@ -1,16 +1,34 @@
 """Test-session settings. One BLAS thread, as the packages set it, but before any test module
-imports numpy first (see ``pdns_jax/__init__.py``)."""
+imports numpy first (see ``pdns_jax/__init__.py``). One persistent XLA compilation cache for
+the whole session: many tests compile the same program (the demo run, in-process and in the
+command-line subprocesses, which inherit the setting), and a cache hit skips XLA. Programs
+with a host callback (the CPU LAPACK solve) are never cached, so the grasp tests still compile
+theirs. The cache lives in a fresh folder that the controlling process removes at the end."""
 
 import os
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
+import shutil  # noqa: E402
+import tempfile  # noqa: E402
 from pathlib import Path  # noqa: E402
+
+if "JAX_COMPILATION_CACHE_DIR" not in os.environ:  # the controller; xdist workers inherit it
+    _SESSION_CACHE = tempfile.mkdtemp(prefix="pdns_jax_test_xla_")
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = _SESSION_CACHE
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.2")
+else:
+    _SESSION_CACHE = None
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
 ROOT = Path(__file__).parent.parent
+
+
+def pytest_unconfigure(config):
+    if _SESSION_CACHE is not None:
+        shutil.rmtree(_SESSION_CACHE, ignore_errors=True)
 
 
 @pytest.fixture(scope="module")
