@@ -42,18 +42,18 @@ SCRIPT = textwrap.dedent("""
     designs = Population(*(jnp.concatenate([a[:2], b, a[2:], b, a[:1]])
                            for a, b in zip(pop, ref)))
     one = jax.jit(task.evaluate)(designs)
-    two = jax.jit(lambda p: shard_batch(task.evaluate, p))(designs)
+    # as the run evaluates a task with a cost: designs dealt to the devices by their cost
+    # (the plain split without a cost is the structural tasks', tests/test_run.py)
     dealt = jax.jit(lambda p: shard_batch(task.evaluate, p, task.evaluation_cost(p)))(designs)
     cost = np.asarray(task.evaluation_cost(designs))
     skipped = (np.asarray(one.extras["status"]) == NewtonStatus.NOT_SIMULATED).all(1)
     assert np.array_equal(cost == 0, skipped) and skipped.any() and cost[2] == cost[5] > 0
-    for run in (two, dealt):
-        for a, b in ((one.extras["status"], run.extras["status"]),
-                     (one.extras["histories"]["f1"]["t"], run.extras["histories"]["f1"]["t"])):
-            assert np.array_equal(np.asarray(a), np.asarray(b)), (a, b)
-        # values to rounding: the batch dealt by cost is another compiled program
-        for a, b in ((one.objectives, run.objectives), (one.constraints, run.constraints)):
-            np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-12, atol=1e-12)
+    for a, b in ((one.extras["status"], dealt.extras["status"]),
+                 (one.extras["histories"]["f1"]["t"], dealt.extras["histories"]["f1"]["t"])):
+        assert np.array_equal(np.asarray(a), np.asarray(b)), (a, b)
+    # values to rounding: the batch dealt by cost is another compiled program
+    for a, b in ((one.objectives, dealt.objectives), (one.constraints, dealt.constraints)):
+        np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-12, atol=1e-12)
     # dealing by cost is a permutation and its inverse, whatever the costs and the padding
     for size in (1, 2, 5, 8):
         x = jnp.arange(size * 3.0).reshape(size, 3)
