@@ -15,7 +15,9 @@ Each iteration, at displacement ``u`` (mm):
    if ``E`` rose by at most ``sqrt(eps) |E|`` while the free gradient norm fell (close to the
    solution the energy change of a Newton step is below the round-off of the energy, whose
    O(1) terms cancel to O(strain^2), while the gradient is still accurate); otherwise
-   backtracking by halving until Armijo holds. Predictor steps take ``alpha_max``.
+   backtracking by halving until Armijo holds. Each trial evaluates the energy and its
+   gradient (one copy of the gradient in the program); the accepted trial's gradient is
+   the next iterate's and the result's. Predictor steps take ``alpha_max``.
 5. Converged when prescribed values are reached and
    ``||g_free|| <= rtol * (||g_fixed|| + force_scale) + atol`` (the reactions ``g_fixed`` and
    the applied load set the force scale of the problem).
@@ -108,6 +110,7 @@ class NewtonResult(NamedTuple):
       projected: iterations that used the projected tangent (int32).
       grad_norm: ``||g_free||`` at ``u`` (N).
       energy: ``E(u)`` (N mm).
+      gradient: ``dE/du`` at ``u`` ``[n_dofs]`` (N; on the fixed DOFs, their reactions).
     """
 
     u: jax.Array
@@ -117,6 +120,7 @@ class NewtonResult(NamedTuple):
     projected: jax.Array
     grad_norm: jax.Array
     energy: jax.Array
+    gradient: jax.Array
 
 
 class _State(NamedTuple):
@@ -201,9 +205,6 @@ def newton_solve(potential, mesh, linear_solve, data, u0, fixed, u_target,
         reached = jnp.all(jnp.where(fixed, u == u_target, True))
         return reached & (gf <= slack * (config.rtol * (gd + force_scale) + config.atol))
 
-    def energy(u):
-        return potential.energy(u, data)
-
     valid = _all_finite((data, u0, u_target, force_scale)) & ~jnp.asarray(skip)
     u_start = jnp.where(valid, u0, 0.0)
     e0, g0 = potential.value_and_gradient(u_start, data)
@@ -236,25 +237,30 @@ def newton_solve(potential, mesh, linear_solve, data, u0, fixed, u_target,
         def armijo(alpha, e_new):
             return e_new <= e + config.armijo * alpha * slope + slack  # False for NaN
 
-        u_a = take(alpha0)
-        e_a, g_a = potential.value_and_gradient(u_a, data)
-        finite = jnp.isfinite(e_a) & jnp.all(jnp.isfinite(g_a))
-        noise_ok = (e_a <= e + jnp.sqrt(eps) * jnp.abs(e)) & (
-            residual_norms(g_a)[0] < residual_norms(g)[0])
-        full_ok = finite & (predictor | armijo(alpha0, e_a) | noise_ok)
+        g_norm = residual_norms(g)[0]
 
         def cond(c):
-            alpha, k, e_new = c
-            return ~armijo(alpha, e_new) & (k < config.max_halvings) & ~full_ok & ~predictor
+            alpha, j, e_new, _, full_ok = c
+            return (j == 0) | (~armijo(alpha, e_new) & (j <= config.max_halvings) & ~full_ok
+                               & ~predictor)
 
-        def halve(c):
-            alpha, k, _ = c
-            alpha = 0.5 * alpha
-            return alpha, k + 1, energy(take(alpha))
+        def trial(c):
+            # One evaluation per trial, the gradient included: the program holds one copy of
+            # the energy's gradient for the whole line search (compile time), and the
+            # accepted trial's gradient is the next iterate's.
+            alpha, j, _, _, full_ok = c
+            alpha = jnp.where(j == 0, alpha0, 0.5 * alpha)
+            e_a, g_a = potential.value_and_gradient(take(alpha), data)
+            finite = jnp.isfinite(e_a) & jnp.all(jnp.isfinite(g_a))
+            noise_ok = (e_a <= e + jnp.sqrt(eps) * jnp.abs(e)) & (
+                residual_norms(g_a)[0] < g_norm)
+            first_ok = finite & (predictor | armijo(alpha0, e_a) | noise_ok)
+            return alpha, j + 1, e_a, g_a, jnp.where(j == 0, first_ok, full_ok)
 
-        alpha, k, e_new = lax.while_loop(cond, halve, (alpha0, 0, e_a))
+        alpha, j, e_new, g_new, full_ok = lax.while_loop(
+            cond, trial, (alpha0, jnp.zeros((), jnp.int32), e, g, jnp.asarray(False)))
+        k = j - 1
         u_new = take(alpha)
-        g_new = lax.cond(full_ok, lambda: g_a, lambda: potential.gradient(u_new, data))
         ok = full_ok | (armijo(alpha, e_new) & jnp.all(jnp.isfinite(g_new)) & ~predictor)
         return u_new, e_new, g_new, jnp.where(full_ok, 0, k), ok
 
@@ -320,4 +326,5 @@ def newton_solve(potential, mesh, linear_solve, data, u0, fixed, u_target,
         )
 
     s = lax.while_loop(lambda s: ~s.done, body, state)
-    return NewtonResult(s.u, s.status, s.it, s.halvings, s.projected, residual_norms(s.g)[0], s.e)
+    return NewtonResult(s.u, s.status, s.it, s.halvings, s.projected, residual_norms(s.g)[0], s.e,
+                        s.g)

@@ -234,7 +234,8 @@ class ContactHistory(NamedTuple):
         self-contact).
       obstacle_force: ``[n_steps, n_moving, 3]`` force (N, x and y) and moment (N mm,
         counter-clockwise, about the obstacle's anchor where it is now) of the body on each
-        moving obstacle, barrier and friction together; empty without moving obstacles.
+        moving obstacle, barrier and friction together; empty without moving obstacles. A
+        failed step keeps the last converged step's, as the reactions do.
       segments: int32, contact segments of the design.
       start_segment, start_pair, start_distance: the closest pair at the start (segment slot,
         pair index in obstacle order; -1, -1 for the deformable object; -1, -2 for a pair of the
@@ -432,7 +433,12 @@ def make_simulator(scene: Scene):
         alive0 = status0 == NewtonStatus.CONVERGED
         u_eval = jnp.where(alive0, u0f, 0.0)
         g_full = jnp.where(alive0, potential.gradient(u_eval, data0), 0.0)
-        g0 = jnp.where(full(dirichlet, False), g_full, 0.0)
+        controlled = full(dirichlet, False)
+        if n3:
+            controlled = controlled.at[n1 + n2:].set(True)
+        # The carried gradient: on the pads (reactions) and the poses (forces and moments on
+        # the moving obstacles), kept from the last converged step.
+        g0 = jnp.where(controlled, g_full, 0.0)
         if scene.inertia:  # M a_0 = -f_int(u_0) on the free DOFs (no load at t = 0)
             a0 = jnp.where(fixed[:n1], 0.0, -g_full[:n1] / jnp.where(mass > 0, mass, 1.0))
         else:
@@ -445,9 +451,6 @@ def make_simulator(scene: Scene):
         carry0 = (u0f, v0, a0, g0, jnp.zeros((), dtype), status0.astype(jnp.int32),
                   jnp.where(alive0, -1, 0).astype(jnp.int32), jnp.asarray(0, jnp.int32), ccarry0,
                   jnp.zeros_like(u0f))
-        controlled = full(dirichlet, False)
-        if n3:
-            controlled = controlled.at[n1 + n2:].set(True)
 
         def first_guess(data, u, du, target):
             """Where Newton starts a step: ``u + c du`` (``du`` the last step's increment, the
@@ -547,8 +550,7 @@ def make_simulator(scene: Scene):
             else:
                 a_new, v_new, kinetic = a, v, jnp.zeros((), dtype)
             is_pad = full(dirichlet, False)
-            grad = potential.gradient(u_new, data)
-            g = jnp.where(ok, jnp.where(is_pad, grad, 0.0), g_prev)
+            g = jnp.where(ok, jnp.where(controlled, res.gradient, 0.0), g_prev)
             # Work of the controlled DOFs on the body, trapezoid rule in time.
             w_pad = w_pad + 0.5 * jnp.sum(jnp.where(is_pad, (g + g_prev) * (u_new - u), 0.0))
             step_status = jnp.where(alive, res.status, status).astype(jnp.int32)
@@ -564,7 +566,7 @@ def make_simulator(scene: Scene):
                 cout = (o["force_normal"], o["force_tangential"], o["length"],
                         o["length"] * scene.material.thickness, o["min_distance"], kappa,
                         jnp.where(alive, n_solves, 0), o["object_energy"], n_over,
-                        o["self_pairs"], -grad[n1 + n2:].reshape(n3 // 3, 3))
+                        o["self_pairs"], -g[n1 + n2:].reshape(n3 // 3, 3))
             return (u_new, v_new, a_new, g, w_pad, step_status,
                     jnp.where((failed < 0) & ~ok, k, failed), k + 1, ccarry,
                     jnp.where(ok, u_new - u, du)), (out, cout)

@@ -314,25 +314,34 @@ class SoftContactTerm:
         args = (u[dofs], c["u_ref"][dofs], c["element"][i], c["local"][i], c["length"][i],
                 active, eo, lo, len_o, s["lam"][i, j], s["beta"][i, j], s["tangent"][i, j])
 
-        def hessians(n):  # the first n slots (the active pairs come first), zeros after
-            h = jax.vmap(jax.hessian(pair))(*(a[:n] for a in args))
-            h = jnp.where(active[:n, None, None], h, 0.0)
-            zeros = jnp.zeros((self.pair_capacity - n, 16, 16), h.dtype)
-            return jnp.concatenate([h, zeros]), jnp.concatenate([project_psd(h), zeros])
+        # A grasp has a few to a few dozen active pairs of the 256 slots (the active ones come
+        # first): their Hessians (and PSD projections) are computed ``_few_slots`` at a time,
+        # in as many chunks as they fill: one copy of the Hessian code in the program.
+        few, cap = self._few_slots, self.pair_capacity
+        n_chunks = -(-cap // few)
+        total = n_chunks * few
+        padded = [jnp.concatenate([a, jnp.broadcast_to(a[:1], (total - cap, *a.shape[1:]))])
+                  for a in args]
+        padded[5] = jnp.concatenate([active, jnp.zeros(total - cap, bool)])
 
-        # A grasp has a few to a few dozen active pairs of the 256 slots: their Hessians
-        # (and PSD projections) are computed in the first slots alone when they fit there.
-        few = self._few_slots
-        h, h_psd = jax.lax.cond(jnp.sum(active) <= few, lambda: hessians(few),
-                                lambda: hessians(self.pair_capacity))
+        def chunk(k, hh):
+            first = k * few
+            sub = [jax.lax.dynamic_slice_in_dim(a, first, few) for a in padded]
+            h = jnp.where(sub[5][:, None, None], jax.vmap(jax.hessian(pair))(*sub), 0.0)
+            return tuple(jax.lax.dynamic_update_slice_in_dim(a, b, first, 0)
+                         for a, b in zip(hh, (h, project_psd(h)), strict=True))
+
+        zeros = jnp.zeros((total, 16, 16), u.dtype)
+        n_used = jnp.minimum((jnp.sum(active) + few - 1) // few, n_chunks)
+        h, h_psd = (a[:cap] for a in jax.lax.fori_loop(0, n_used, chunk, (zeros, zeros)))
         n_el1 = self.body_mesh.n_elements
         return coupling_hessian(h, h_psd, c["element"][i], n_el1 + eo, dofs,
                                 n_el1 + self.obj.mesh.n_elements)
 
     @property
     def _few_slots(self) -> int:
-        """Pair slots whose Hessians are computed when no more pairs are active: 32 on the
-        CPU; all of them elsewhere, where ``vmap`` would evaluate both branches."""
+        """Pair slots whose Hessians are computed at a time: 32 on the CPU; all of them
+        elsewhere, where ``vmap`` runs a loop to its longest member."""
         if jax.default_backend() != "cpu":
             return self.pair_capacity
         return min(self.pair_capacity, 32)

@@ -333,18 +333,24 @@ class ContactTerm:
             return hess, jax.ops.segment_sum(hess[:, :8, :8], c["element"][rows],
                                              self.n_elements)
 
-        every = jnp.arange(c["mask"].shape[0])
+        n_slots = c["mask"].shape[0]
         if m == 0:
             # Only segments within dhat of an obstacle, or carrying lagged friction, have a
             # non-zero Hessian: a few dozen of the hundreds of slots in a grasp. They are
-            # gathered into ``_active_slots`` slots (every slot when more are active).
+            # gathered and computed ``_active_slots`` at a time, in as many chunks as they
+            # fill (one in a grasp): one copy of the Hessian code in the program.
             active = self._active(u, c)
-            cap, n_act = self._active_slots(every.shape[0]), jnp.sum(active)
-            rows = jnp.nonzero(active, size=cap, fill_value=0)[0]
-            return jax.lax.cond(
-                n_act <= cap, lambda: hessians(rows, jnp.arange(cap) < n_act)[1],
-                lambda: hessians(every, c["mask"])[1])
-        hess, blocks = hessians(every, c["mask"])
+            cap, n_act = self._active_slots(n_slots), jnp.sum(active)
+            rows = jnp.nonzero(active, size=-(-n_slots // cap) * cap, fill_value=0)[0]
+
+            def chunk(k, blocks):
+                first = k * cap
+                sel = jax.lax.dynamic_slice(rows, (first,), (cap,))
+                return blocks + hessians(sel, first + jnp.arange(cap) < n_act)[1]
+
+            zeros = jnp.zeros((self.n_elements, 8, 8), x.dtype)
+            return jax.lax.fori_loop(0, (n_act + cap - 1) // cap, chunk, zeros)
+        hess, blocks = hessians(jnp.arange(n_slots), c["mask"])
         pairs, dofs = self._pose_blocks(hess, c["element"], u.shape[0])
         # The body-body blocks are element matrices (Newton projects them); the pose blocks
         # couple the body to held poses and never enter a solve's free rows.
@@ -352,9 +358,9 @@ class ContactTerm:
         return CoupledHessian(blocks, zeros, pairs, dofs, zeros, pairs)
 
     def _active_slots(self, n_slots: int) -> int:
-        """Of ``n_slots`` segment slots, those whose Hessians are computed when no more are
-        active: an eighth on the CPU (at least 32); every slot elsewhere, where ``vmap``
-        would evaluate both branches."""
+        """Of ``n_slots`` segment slots, those whose Hessians are computed at a time: an eighth
+        on the CPU (at least 32); every slot elsewhere, where ``vmap`` runs a loop to its
+        longest member."""
         if jax.default_backend() != "cpu":
             return n_slots
         return min(n_slots, max(32, n_slots // 8))

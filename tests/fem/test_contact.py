@@ -370,9 +370,10 @@ def test_frictional_slope_with_inertia(mu, slides):
 @pytest.mark.parametrize("slots", [None, 2])
 def test_contact_hessians_of_active_segments_equal_the_full_hessian(slots, monkeypatch):
     """Only segments within dhat of an obstacle or holding lagged friction have Hessians; they
-    are computed in a few slots (``slots=None``: the default, all active ones fit) or, when
-    more are active than the slots hold (``slots=2``), over every segment. Either way the
-    assembled tangent is autodiff's Hessian of the contact energy, friction included."""
+    are computed a few slots at a time (``slots=None``: the default, all active ones fit in
+    one chunk; ``slots=2``: more are active than the slots hold, so several chunks). Either
+    way the assembled tangent is autodiff's Hessian of the contact energy, friction
+    included."""
     if slots is not None:
         monkeypatch.setattr(ContactTerm, "_active_slots", lambda self, n: slots)
     mesh = StructuredMesh(10, 3, 10.0, 3.0, y0=0.05)

@@ -7,7 +7,7 @@ import pytest
 
 from fem_jax.contact import ContactModel, Wall
 from fem_jax.contact.layer import ContactLayer
-from fem_jax.contact.soft import SoftDisc
+from fem_jax.contact.soft import SoftContactTerm, SoftDisc
 from fem_jax.coupled import coupled_solve
 from fem_jax.materials import Material
 from fem_jax.mesh import StructuredMesh
@@ -219,18 +219,27 @@ def _assembled(hess, edofs, n, exact=True):
     return k
 
 
-@pytest.mark.parametrize("press", [0.005, 0.02, 0.03, 0.045])
-def test_soft_pair_hessians_are_exact_with_a_projected_fallback(press):
+@pytest.mark.parametrize("press, slots", [(0.005, None), (0.02, None), (0.03, None),
+                                          (0.045, None), (0.03, 3)])
+def test_soft_pair_hessians_are_exact_with_a_projected_fallback(press, slots, monkeypatch):
     """A block lowered by ``press`` (its gap 0.025 mm, dhat 0.05 mm: pairs from just inside
     dhat to close contact) onto a frictional soft disc and slid along it, lagged friction from
     a state before: the assembled coupling blocks equal the autodiff Hessian of the contact
     energy (Newton's first tangent; the projected ones alone converge linearly where a pair
     has negative curvature), and the projected blocks, Newton's fallback, are positive
-    semi-definite and differ from them."""
+    semi-definite and differ from them. The pair Hessians are computed a few slots at a time:
+    all active pairs in one chunk by default, in several (the last one padded) with
+    ``slots=3``."""
+    if slots is not None:
+        monkeypatch.setattr(SoftContactTerm, "_few_slots", property(lambda self: slots))
     layer, u, data = _block_over_disc(1, press=press, slide=0.05, noise=(0.002, 0.002), ref=0.5)
     term = layer.soft
     n1, n2 = layer.mesh.n_dofs, term.obj.mesh.n_dofs
-    assert int(term._pairs(u, data)[3]) >= 2
+    n_active = int(term._pairs(u, data)[3])
+    assert n_active >= 2
+    assert (slots is None) == (n_active <= term._few_slots)
+    if slots is not None:
+        assert term.pair_capacity % slots != 0
     hess = jax.jit(term.element_hessians)(u, data)
     edofs = np.asarray(layer.system.element_dofs)
     k_exact = _assembled(hess, edofs, n1 + n2)

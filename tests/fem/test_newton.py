@@ -189,6 +189,28 @@ def test_result_codes_per_design_under_vmap():
     np.testing.assert_allclose(proj.u, full.u[0], atol=1e-6 * float(jnp.abs(full.u[0]).max()))
 
 
+def test_backtracking_solve_returns_the_gradient_at_its_solution():
+    """The cantilever's large deflection in one load step from rest: the full Newton step
+    overshoots, so the line search backtracks (halvings > 0). The result carries the energy's
+    gradient at its solution: autodiff's, zero on the free DOFs to the tolerance, and on the
+    clamped edge the reaction that balances the load (global equilibrium)."""
+    mesh, pot, fixed, f = _small_problem()
+    data = {"densities": jnp.ones(mesh.shape), "f_ext": f}
+    res = jax.jit(lambda: newton_solve(pot, mesh, solve_spd, data, jnp.zeros(mesh.n_dofs),
+                                       fixed, jnp.zeros(mesh.n_dofs), NewtonConfig(max_iters=60),
+                                       force_scale=jnp.linalg.norm(f)))()
+    assert int(res.status) == NewtonStatus.CONVERGED and int(res.halvings) > 0
+    g = np.asarray(res.gradient)
+    np.testing.assert_allclose(g, np.asarray(jax.grad(pot.energy)(res.u, data)), rtol=0,
+                               atol=1e-12 * np.abs(g).max())
+    free = ~np.asarray(fixed)
+    assert np.linalg.norm(g[free]) == pytest.approx(float(res.grad_norm), rel=1e-12)
+    assert np.linalg.norm(g[free]) < 1e-6 * np.linalg.norm(f)
+    reaction = g[~free].reshape(-1, 2).sum(axis=0)  # the clamp's force on the body (N)
+    load = np.asarray(f).reshape(-1, 2).sum(axis=0)
+    np.testing.assert_allclose(reaction, -load, rtol=0, atol=1e-6 * np.abs(load).max())
+
+
 def test_line_search_failure_is_reported():
     """An energy with no descent along any admissible step (a Newton direction pointing into
     +inf everywhere) ends as LINE_SEARCH_FAILED with the start state, not NaN."""
