@@ -316,24 +316,21 @@ class SoftContactTerm:
 
         # A grasp has a few to a few dozen active pairs of the 256 slots (the active ones come
         # first): their Hessians (and PSD projections) are computed ``_few_slots`` at a time,
-        # in as many chunks as they fill: one copy of the Hessian code in the program.
+        # in as many chunks as they fill: one copy of the Hessian code in the program. A last
+        # chunk that would run past the slots starts earlier and writes its overlap again.
         few, cap = self._few_slots, self.pair_capacity
-        n_chunks = -(-cap // few)
-        total = n_chunks * few
-        padded = [jnp.concatenate([a, jnp.broadcast_to(a[:1], (total - cap, *a.shape[1:]))])
-                  for a in args]
-        padded[5] = jnp.concatenate([active, jnp.zeros(total - cap, bool)])
+        n_act = jnp.sum(active)
 
         def chunk(k, hh):
-            first = k * few
-            sub = [jax.lax.dynamic_slice_in_dim(a, first, few) for a in padded]
-            h = jnp.where(sub[5][:, None, None], jax.vmap(jax.hessian(pair))(*sub), 0.0)
+            first = jnp.minimum(k * few, cap - few)
+            sub = [jax.lax.dynamic_slice_in_dim(a, first, few) for a in args]
+            valid = first + jnp.arange(few) < n_act
+            h = jnp.where(valid[:, None, None], jax.vmap(jax.hessian(pair))(*sub), 0.0)
             return tuple(jax.lax.dynamic_update_slice_in_dim(a, b, first, 0)
                          for a, b in zip(hh, (h, project_psd(h)), strict=True))
 
-        zeros = jnp.zeros((total, 16, 16), u.dtype)
-        n_used = jnp.minimum((jnp.sum(active) + few - 1) // few, n_chunks)
-        h, h_psd = (a[:cap] for a in jax.lax.fori_loop(0, n_used, chunk, (zeros, zeros)))
+        zeros = jnp.zeros((cap, 16, 16), u.dtype)
+        h, h_psd = jax.lax.fori_loop(0, (n_act + few - 1) // few, chunk, (zeros, zeros))
         n_el1 = self.body_mesh.n_elements
         return coupling_hessian(h, h_psd, c["element"][i], n_el1 + eo, dofs,
                                 n_el1 + self.obj.mesh.n_elements)

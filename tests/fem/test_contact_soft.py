@@ -146,6 +146,33 @@ def test_soft_object_start_check(gap_rel, ok):
     assert int(start[1]) == -1  # the soft object, not a rigid pair, is the closest
 
 
+def test_soft_pair_hessians_when_the_last_chunk_overlaps(monkeypatch):
+    """As many pair slots as active pairs and chunks of one slot fewer: the second chunk would
+    run past the slots, so it starts one slot earlier and computes that slot again. The
+    assembled coupling blocks (exact and projected) are those of one chunk of every slot."""
+    def assembled(layer, u, data):
+        hess = jax.jit(layer.soft.element_hessians)(u, data)
+        edofs = np.asarray(layer.system.element_dofs)
+        n = layer.mesh.n_dofs + layer.soft.obj.mesh.n_dofs
+        return _assembled(hess, edofs, n), _assembled(hess, edofs, n, exact=False)
+
+    args = dict(press=0.03, slide=0.05, noise=(0.002, 0.002), ref=0.5)
+    layer, u, data = _block_over_disc(1, **args)
+    n_active = int(layer.soft._pairs(u, data)[3])
+    assert n_active >= 3
+    layer, u, data = _block_over_disc(1, **args, pair_capacity=n_active)
+    term = layer.soft
+    assert int(term._pairs(u, data)[3]) == n_active == term.pair_capacity
+    monkeypatch.setattr(SoftContactTerm, "_few_slots", property(lambda self: n_active))
+    one_chunk = assembled(layer, u, data)
+    monkeypatch.setattr(SoftContactTerm, "_few_slots", property(lambda self: n_active - 1))
+    two_chunks = assembled(layer, u, data)
+    scale = np.abs(one_chunk[0]).max()
+    assert scale > 0
+    for a, b in zip(two_chunks, one_chunk, strict=True):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-12 * scale)
+
+
 def test_pair_capacity_overflow_is_a_status():
     """More active body-object pairs than ``pair_capacity``: the step is CAPACITY_EXCEEDED
     (with the overflow counted), not a silent slow or failed solve."""
@@ -155,13 +182,14 @@ def test_pair_capacity_overflow_is_a_status():
     assert int(hist.contact.pair_overflow[k]) > 0
 
 
-def _block_over_disc(seed, press, slide, noise, ref):
+def _block_over_disc(seed, press, slide, noise, ref, **model):
     """A 16 x 6 block over a frictional soft disc (gap 0.025 mm, dhat 0.05 mm), lowered by
     ``press`` and slid by ``slide`` (mm) with random jitter ``noise = (body, disc)`` (mm),
-    friction lagged at 0.9 u and the reference state ``ref * u``: ``(layer, u, data)``."""
+    friction lagged at 0.9 u and the reference state ``ref * u``: ``(layer, u, data)``;
+    ``model``: more :class:`ContactModel` options."""
     mesh = StructuredMesh(16, 6, 8.0, 3.0, -4.0, 0.0)
     disc = SoftDisc((0.0, -5.025), 5.0, SOFT, n_radial=8, mu=0.5)
-    layer = ContactLayer.create(mesh, ContactModel((FAR_WALL,), soft=disc), BODY)
+    layer = ContactLayer.create(mesh, ContactModel((FAR_WALL,), soft=disc, **model), BODY)
     n1, n2 = mesh.n_dofs, disc.mesh.n_dofs
     rng = np.random.default_rng(seed)
     u = np.zeros(n1 + n2)
@@ -228,8 +256,7 @@ def test_soft_pair_hessians_are_exact_with_a_projected_fallback(press, slots, mo
     energy (Newton's first tangent; the projected ones alone converge linearly where a pair
     has negative curvature), and the projected blocks, Newton's fallback, are positive
     semi-definite and differ from them. The pair Hessians are computed a few slots at a time:
-    all active pairs in one chunk by default, in several (the last one padded) with
-    ``slots=3``."""
+    all active pairs in one chunk by default, in several with ``slots=3``."""
     if slots is not None:
         monkeypatch.setattr(SoftContactTerm, "_few_slots", property(lambda self: slots))
     layer, u, data = _block_over_disc(1, press=press, slide=0.05, noise=(0.002, 0.002), ref=0.5)
