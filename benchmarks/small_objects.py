@@ -1,7 +1,8 @@
 """How often do the designs a run starts from touch, and hold, the small objects?
 
 Draws designs as a run's initial population is drawn (``genotype.init``: uniform, or chains
-between the boundary-condition nodes; ``genotype.n_init`` alive nodes), keeps those a run
+between the boundary-condition nodes; ``genotype.hooks``: a share drawn as hooks behind the
+objects; ``genotype.n_init`` alive nodes), keeps those a run
 simulates (F and S linked, volume within the limit) and simulates each in the chosen scenarios
 (default the small soft disc f3 and the pin f4) with the run's own evaluation. Per design it
 records the objective, the solver status, whether the design touched the object (a contact
@@ -58,8 +59,8 @@ def sample(args) -> None:
     import jax
     import jax.numpy as jnp
 
-    from pdns_jax.design.genotype import Population, chain_population, random_population
-    from pdns_jax.run import evaluator
+    from pdns_jax.design.genotype import Population
+    from pdns_jax.run import evaluator, initial_designs
     from pdns_jax.runtime import config as config_lib
     from pdns_jax.runtime.parallel import use_cpu_devices
     from pdns_jax.tasks import make_task
@@ -71,7 +72,8 @@ def sample(args) -> None:
         raise SystemExit(f"--scenarios {args.scenarios}: the config has "
                          f"{[s.name for s in config.scenario]}")
     task = make_task(config)
-    make = chain_population if config.genotype.init == "chains" else random_population
+    g = config.genotype
+    init = f"hooks {g.hooks:g}, the rest {g.init}" if g.hooks else g.init
     evaluate = evaluator(task)
     rasterise = jax.jit(jax.vmap(lambda n, a: task.design(n, a)[1]))
     out = Path(args.out)
@@ -83,8 +85,8 @@ def sample(args) -> None:
     while kept < args.n:
         nodes, alive = [], []
         while len(nodes) < args.batch:  # draw until a batch of simulated designs is full
-            pop = make(jax.random.fold_in(jax.random.key(args.seed), draws), task.space,
-                       args.draw, config.genotype.n_init)
+            pop = initial_designs(jax.random.fold_in(jax.random.key(args.seed), draws), config,
+                                  task, args.draw)
             draws += 1
             feasible = np.asarray(task.evaluation_cost(pop)) > 0
             feasible_count += int(feasible.sum())
@@ -109,7 +111,7 @@ def sample(args) -> None:
         kept = done["nodes"].shape[0]
         done.update(draws=np.asarray(draws), draw=np.asarray(args.draw),
                     feasible=np.asarray(feasible_count),
-                    scenarios=np.asarray(args.scenarios), init=np.asarray(config.genotype.init),
+                    scenarios=np.asarray(args.scenarios), init=np.asarray(init),
                     config=np.asarray(json.dumps({"config": args.config, "set": args.set})))
         tmp = out.with_suffix(".tmp.npz")
         np.savez_compressed(tmp, **done)

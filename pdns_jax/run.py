@@ -51,6 +51,7 @@ from pdns_jax.search.operators import GraphVariation, graph_variation
 from pdns_jax.search.refine import gradient_refiner
 from pdns_jax.tasks import make_task
 from pdns_jax.tasks.fidelity import FineEvaluation
+from pdns_jax.tasks.hooks import hook_population
 
 
 class Tracked(NamedTuple):
@@ -114,14 +115,26 @@ def _tracked(population: Population, ev) -> Tracked:
     return Tracked(population, ev.status, ev.overflow, ev.extras)
 
 
+def initial_designs(key, config, task, n: int) -> Population:
+    """``n`` designs drawn as ``config.genotype`` says: ``init`` (uniform, or chains), the
+    first ``round(hooks n)`` of them replaced by hooks (:mod:`pdns_jax.tasks.hooks`)."""
+    make = chain_population if config.genotype.init == "chains" else random_population
+    pop = make(key, task.space, n, config.genotype.n_init)
+    n_hooks = round(config.genotype.hooks * n)
+    if n_hooks:
+        hooks = hook_population(jax.random.fold_in(key, 11), task, n_hooks,
+                                config.genotype.n_init)
+        pop = jax.tree_util.tree_map(lambda a, b: a.at[:n_hooks].set(b), pop, hooks)
+    return pop
+
+
 def initial_state(config, task, engine, evaluate, *, shape_only: bool = False) -> EngineState:
     """The evaluated, truncated initial population; with ``shape_only`` only its shapes and
     dtypes (``jax.ShapeDtypeStruct`` leaves, nothing evaluated: a template to restore into)."""
     key = jax.random.key(config.run.seed)
     k_pop, k_run = jax.random.split(key)
     n = config.algorithm.pop_size
-    make = chain_population if config.genotype.init == "chains" else random_population
-    pop = make(k_pop, task.space, n, config.genotype.n_init)
+    pop = initial_designs(k_pop, config, task, n)
     init = jax.jit(lambda pop, ev: engine.init_evaluated(k_run, _tracked(pop, ev), ev.objectives,
                                                          ev.descriptors, ev.constraints))
     if shape_only:  # the task's own evaluation has the sharded one's shapes

@@ -108,6 +108,14 @@ class DesignSpace:
         return jnp.asarray([xmin, ymin]) + xy * jnp.asarray([xmax - xmin, ymax - ymin])
 
 
+def _check_sizes(space: DesignSpace, pop_size, n_alive) -> None:
+    n_free = space.n_max - space.n_fixed
+    if not (isinstance(pop_size, (int, np.integer)) and pop_size >= 1):
+        raise ValueError(f"pop_size must be an integer >= 1, got {pop_size!r}")
+    if not (isinstance(n_alive, (int, np.integer)) and 1 <= n_alive <= n_free):
+        raise ValueError(f"n_alive must be an integer in [1, {n_free}], got {n_alive!r}")
+
+
 def random_population(
     key: jax.Array, space: DesignSpace, pop_size: int, n_alive: int
 ) -> Population:
@@ -115,11 +123,8 @@ def random_population(
 
     Free genes are uniform in [0, 1]; the alive free nodes occupy randomly chosen free rows.
     """
+    _check_sizes(space, pop_size, n_alive)
     n_free = space.n_max - space.n_fixed
-    if not (isinstance(pop_size, (int, np.integer)) and pop_size >= 1):
-        raise ValueError(f"pop_size must be an integer >= 1, got {pop_size!r}")
-    if not (isinstance(n_alive, (int, np.integer)) and 1 <= n_alive <= n_free):
-        raise ValueError(f"n_alive must be an integer in [1, {n_free}], got {n_alive!r}")
     k_genes, k_rows = jax.random.split(key)
     nodes = jax.random.uniform(k_genes, (pop_size, space.n_max, N_GENES), dtype=jnp.float64)
     scores = jax.random.uniform(k_rows, (pop_size, n_free))
@@ -133,39 +138,27 @@ def chain_population(
     key: jax.Array, space: DesignSpace, pop_size: int, n_alive: int, n_chains: int = 3
 ) -> Population:
     """``pop_size`` designs whose ``n_alive`` free alive nodes lie along ``n_chains`` chains,
-    each from one boundary-condition node through a random waypoint to another (a bent path),
-    nodes evenly spaced along it (spacing ``delta``) with a small jitter. The waypoint is off
-    the straight line by at most what keeps ``delta <= d_max L / 2``, so a chain of ``c`` nodes
-    links its two ends whenever they are less than ``(c + 1) d_max L / 2`` apart. Distance weights
-    ``w_d = sqrt(d_max - 1.5 delta / L)`` (``L`` the domain diagonal) put consecutive nodes of a
-    chain below the edge rule's threshold by ``delta / 2L`` and the next but one above it by as
-    much, so a chain links as a chain, not as a dense mesh (a chain's end nodes get ``(d_max -
-    1.5 delta / L) / w_end`` with ``w_end`` the boundary node's weight, the same margin
-    towards it; they may then also reach the next but one node); thickness weights in
-    [0.3, 0.8] (no chain starts with a hair-thin link). Needs at least two boundary-condition
-    nodes; the dead free rows are uniform like :func:`random_population`'s.
+    each from one boundary-condition node through a random waypoint to another (a bent path;
+    nodes placed by :func:`path_population`). The waypoint is off the straight line by at most
+    what keeps ``delta <= d_max L / 2``, so a chain of ``c`` nodes links its two ends whenever
+    they are less than ``(c + 1) d_max L / 2`` apart (``L`` the domain diagonal). Needs at
+    least two boundary-condition nodes.
     """
     if space.n_fixed < 2:
         raise ValueError(f"chain initialisation needs >= 2 boundary-condition nodes, got "
                          f"{space.n_fixed}")
     if not (isinstance(n_chains, (int, np.integer)) and n_chains >= 1):
         raise ValueError(f"n_chains must be an integer >= 1, got {n_chains!r}")
-    base = random_population(key, space, pop_size, n_alive)
-    chain = np.arange(n_alive) % n_chains  # static: node i lies on chain i % n_chains
-    rank = np.arange(n_alive) // n_chains
-    per_chain = np.bincount(chain, minlength=n_chains)
-    count = per_chain[chain]
-    s = jnp.asarray((rank + 1) / (count + 1))  # arc-length fraction along its chain
+    _check_sizes(space, pop_size, n_alive)
+    per_chain = np.bincount(np.arange(n_alive) % n_chains, minlength=n_chains)
     fixed = jnp.asarray(space.fixed_array()[:, :2])
-    fixed_w = jnp.asarray(space.fixed_array()[:, 2])
-    end = jnp.asarray((rank == 0) | (rank == count - 1))
     n_fixed = space.n_fixed
     xmin, xmax, ymin, ymax = space.bounds
     extent = jnp.asarray([xmax - xmin, ymax - ymin])
     diagonal = float(np.hypot(xmax - xmin, ymax - ymin))
 
     def one(k):
-        k_ends, k_way, k_jit, k_w = jax.random.split(k, 4)
+        k_ends, k_way, _, _ = jax.random.split(k, 4)
         a = jax.random.randint(k_ends, (n_chains,), 0, n_fixed)
         b = (a + jax.random.randint(jax.random.fold_in(k_ends, 1), (n_chains,), 1, n_fixed)) \
             % n_fixed
@@ -177,15 +170,72 @@ def chain_population(
         side = jnp.stack([-along[:, 1], along[:, 0]], axis=-1)
         h = offset * jax.random.uniform(k_way, (n_chains,), jnp.float64, -1.0, 1.0)
         way = jnp.clip((0.5 * (pa + pb) + h[:, None] * side) / extent, 0.0, 1.0)
-        p, w, q = fixed[a][chain], way[chain], fixed[b][chain]
-        l1 = jnp.linalg.norm((w - p) * extent, axis=-1)  # mm
-        l2 = jnp.linalg.norm((q - w) * extent, axis=-1)
-        t = s * (l1 + l2)
-        first = t <= l1
-        xy = jnp.where(first[:, None], p + (t / jnp.maximum(l1, 1e-12))[:, None] * (w - p),
-                       w + ((t - l1) / jnp.maximum(l2, 1e-12))[:, None] * (q - w))
+        return jnp.stack([a, b], axis=-1), way[:, None, :]
+
+    ends, ways = jax.vmap(one)(_design_keys(key, pop_size))
+    return path_population(key, space, ends, ways, n_alive)
+
+
+def _design_keys(key, pop_size):
+    return jax.random.split(jax.random.fold_in(key, 7), pop_size)
+
+
+def path_population(key: jax.Array, space: DesignSpace, ends, ways, n_alive: int) -> Population:
+    """Designs whose ``n_alive`` free alive nodes lie along given paths between
+    boundary-condition nodes.
+
+    Args:
+      key: PRNG key (the jitter, the thickness weights and the dead rows).
+      space: the design space (at least the boundary-condition nodes ``ends`` names).
+      ends: int ``[P, C, 2]``, the boundary-condition nodes (rows ``0 .. n_fixed-1``) each of
+        a design's ``C`` chains runs between.
+      ways: ``[P, C, K, 2]`` each chain's waypoints in gene coordinates ([0, 1]^2 of the
+        bounds), in order; ``K = 0`` gives straight chains.
+      n_alive: alive free nodes per design; node ``i`` lies on chain ``i % C``.
+
+    Nodes are evenly spaced along each chain's polyline (spacing ``delta`` in mm) with a small
+    jitter. Distance weights ``w_d = sqrt(d_max - 1.5 delta / L)`` (``L`` the domain diagonal)
+    put consecutive nodes of a chain below the edge rule's threshold by ``delta / 2L`` and the
+    next but one above it by as much, so a chain links as a chain, not as a dense mesh (a
+    chain's end nodes get ``(d_max - 1.5 delta / L) / w_end`` with ``w_end`` the boundary
+    node's weight, the same margin towards it; they may then also reach the next but one
+    node); thickness weights in [0.3, 0.8] (no chain starts with a hair-thin link). A chain
+    links its ends whenever ``delta <= d_max L / 2``. The dead free rows are uniform like
+    :func:`random_population`'s.
+    """
+    ends, ways = jnp.asarray(ends), jnp.asarray(ways, jnp.float64)
+    if ends.ndim != 3 or ends.shape[2] != 2 or ways.ndim != 4 or ways.shape[:2] != ends.shape[:2] \
+            or ways.shape[3] != 2:
+        raise ValueError(f"ends must be [P, C, 2] and ways [P, C, K, 2], got {ends.shape} and "
+                         f"{ways.shape}")
+    pop_size, n_chains = ends.shape[:2]
+    _check_sizes(space, pop_size, n_alive)
+    n_fixed = space.n_fixed
+    base = random_population(key, space, pop_size, n_alive)
+    chain = np.arange(n_alive) % n_chains  # static: node i lies on chain i % n_chains
+    rank = np.arange(n_alive) // n_chains
+    count = np.bincount(chain, minlength=n_chains)[chain]
+    s = jnp.asarray((rank + 1) / (count + 1))  # arc-length fraction along its chain
+    fixed = jnp.asarray(space.fixed_array()[:, :2])
+    fixed_w = jnp.asarray(space.fixed_array()[:, 2])
+    end = jnp.asarray((rank == 0) | (rank == count - 1))
+    xmin, xmax, ymin, ymax = space.bounds
+    extent = jnp.asarray([xmax - xmin, ymax - ymin])
+    diagonal = float(np.hypot(xmax - xmin, ymax - ymin))
+
+    def one(k, ab, way):
+        _, _, k_jit, k_w = jax.random.split(k, 4)
+        a, b = ab[:, 0], ab[:, 1]
+        points = jnp.concatenate([fixed[a][:, None], way, fixed[b][:, None]], axis=1)[chain]
+        seg = jnp.linalg.norm(jnp.diff(points, axis=1) * extent, axis=-1)  # [n_alive, K+1] mm
+        cum = jnp.concatenate([jnp.zeros((n_alive, 1)), jnp.cumsum(seg, axis=1)], axis=1)
+        t = s * cum[:, -1]
+        j = jnp.sum(t[:, None] > cum[:, 1:-1], axis=1)  # the segment each node lies on
+        rows = jnp.arange(n_alive)
+        local = (t - cum[rows, j]) / jnp.maximum(seg[rows, j], 1e-12)
+        xy = points[rows, j] + local[:, None] * (points[rows, j + 1] - points[rows, j])
         xy = jnp.clip(xy + 0.005 * jax.random.normal(k_jit, xy.shape, jnp.float64), 0.0, 1.0)
-        spacing = (l1 + l2) / (count + 1)
+        spacing = cum[:, -1] / (count + 1)
         slack = jnp.clip(space.d_max - 1.5 * spacing / diagonal, 0.0, 1.0)
         w_end = jnp.minimum(slack / jnp.maximum(jnp.minimum(fixed_w[a], fixed_w[b])[chain],
                                                 1e-12), 1.0)
@@ -193,7 +243,7 @@ def chain_population(
         w_th = 0.3 + 0.5 * jax.random.uniform(k_w, (n_alive,), dtype=jnp.float64)
         return xy, jnp.stack([w_d, w_th], axis=-1)
 
-    xy, weights = jax.vmap(one)(jax.random.split(jax.random.fold_in(key, 7), pop_size))
+    xy, weights = jax.vmap(one)(_design_keys(key, pop_size), ends, ways)
     # The alive free rows of ``base`` take the chain nodes, in row order.
     free_alive = base.alive[:, n_fixed:]
     order = jnp.argsort(~free_alive, axis=1, stable=True)[:, :n_alive] + n_fixed  # [P, n_alive]

@@ -54,6 +54,10 @@ class GenotypeConfig:
     init: str = _field("uniform", choices=("uniform", "chains"),
                        doc="initial node positions: uniform, or along chains between the "
                            "boundary-condition nodes")
+    hooks: float = _field(0.0, lo=0.0, hi=1.0,
+                          doc="grasp: share of the initial population drawn as hooks instead "
+                              "(one chain from F to S through the symmetry wall behind the "
+                              "objects; 0: the paper's initialisation)")
 
 
 @dataclasses.dataclass
@@ -331,6 +335,9 @@ def _check_cross(config: Config) -> None:
     a = config.algorithm
     if a.k >= a.pop_size + a.n_offspring:
         raise ConfigError(f"algorithm.k: must be < pop_size + n_offspring, got {a.k}")
+    if config.genotype.hooks and config.task.name != "grasp":
+        raise ConfigError(f"genotype.hooks: applies to the grasp task only, got "
+                          f"{config.genotype.hooks} with task.name = {config.task.name!r}")
     if config.task.name == "grasp":
         names = [s.name for s in config.scenario]
         for i, name in enumerate(names):

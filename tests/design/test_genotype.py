@@ -106,3 +106,48 @@ def test_chain_population_needs_two_boundary_nodes():
     one = DesignSpace.with_fixed_points(8, (0.0, 10.0, 0.0, 10.0), [(0.0, 0.0)])
     with pytest.raises(ValueError, match="boundary"):
         chain_population(jax.random.key(0), one, 4, 3)
+
+
+@pytest.mark.parametrize("n_alive", [1, 6, 10])
+def test_path_population_spaces_nodes_evenly_along_the_given_polyline(space, n_alive):
+    """One chain from F (0, 8) through the bends (30, 8) and (30, -6) to S (0, -6), a 74 mm
+    polyline: node k lies at arc length (k + 1) 74 / (n + 1) on it (within the 0.005 jitter of
+    the gene coordinates), its distance weight is sqrt(d_max - 1.5 spacing / L) (0 for a spacing
+    too long to link: n = 1), the ends'
+    weights are divided by the boundary node's, and the dead rows are uniform ones."""
+    from pdns_jax.design.genotype import path_population
+
+    ways = (np.array([[30.0, 8.0], [30.0, -6.0]]) - [0.0, -18.0]) / [50.0, 26.0]
+    pop = path_population(jax.random.key(2), space, np.zeros((3, 1, 2), int) + [0, 1],
+                          np.broadcast_to(ways, (3, 1, 2, 2)), n_alive)
+    validate_population(pop, space)
+    np.testing.assert_array_equal(pop.alive.sum(axis=1), space.n_fixed + n_alive)
+    length, diag = 74.0, np.hypot(50.0, 26.0)
+    s = (np.arange(n_alive) + 1) * length / (n_alive + 1)
+    expected = np.where(s[:, None] <= 30, np.c_[s, np.full(n_alive, 8.0)], np.where(
+        s[:, None] <= 44, np.c_[np.full(n_alive, 30.0), 8.0 - (s - 30)],
+        np.c_[30.0 - (s - 44), np.full(n_alive, -6.0)]))
+    slack = np.clip(space.d_max - 1.5 * length / (n_alive + 1) / diag, 0.0, 1.0)
+    for d in range(3):
+        rows = np.flatnonzero(np.asarray(pop.alive[d]))[space.n_fixed:]
+        genes = np.asarray(pop.nodes[d, rows])
+        xy = np.asarray(space.to_physical(genes[:, :2]))
+        err = np.abs(xy - expected) / [50.0, 26.0]
+        assert err.max() < 0.03  # 6 sigma of the jitter
+        w = np.full(n_alive, np.sqrt(slack))
+        w[[0, -1]] = min(slack / space.fixed_array()[0, 2], np.sqrt(slack), 1.0)
+        np.testing.assert_allclose(genes[:, 2], w, rtol=1e-12)
+        assert ((genes[:, 3] >= 0.3) & (genes[:, 3] <= 0.8)).all()
+
+
+def test_path_population_checks_its_shapes(space):
+    from pdns_jax.design.genotype import path_population
+
+    with pytest.raises(ValueError, match=r"\[P, C, 2\]"):
+        path_population(jax.random.key(0), space, np.zeros((3, 2), int), np.zeros((3, 1, 2)), 4)
+    with pytest.raises(ValueError, match=r"\[P, C, K, 2\]"):
+        path_population(jax.random.key(0), space, np.zeros((3, 1, 2), int),
+                        np.zeros((2, 1, 1, 2)), 4)
+    with pytest.raises(ValueError, match="n_alive"):
+        path_population(jax.random.key(0), space, np.zeros((3, 1, 2), int) + [0, 1],
+                        np.zeros((3, 1, 0, 2)), 11)
