@@ -171,6 +171,10 @@ class ElasticTerm:
       grads, weights: from :func:`q4_geometry` (use :meth:`create`).
       j_min_ratio: the step filter keeps ``J >= j_min_ratio * J_current`` at every Gauss point
         of every element whose finite-strain energy is evaluated.
+      material_elements: sorted int ``[n_m]``, the only elements that may hold material
+        (e.g. those of an admissible region), or ``None`` (all). The finite-strain part is
+        computed on these alone: on every other element it is zero, provided that element is
+        void (:meth:`admits` tells).
     """
 
     mesh: StructuredMesh
@@ -179,15 +183,23 @@ class ElasticTerm:
     grads: np.ndarray
     weights: np.ndarray
     j_min_ratio: float = 0.1
+    material_elements: np.ndarray | None = None
 
     @classmethod
-    def create(cls, mesh, material=None, void=None, coords=None, j_min_ratio: float = 0.1):
+    def create(cls, mesh, material=None, void=None, coords=None, j_min_ratio: float = 0.1,
+               material_elements=None):
         """Precompute the element geometry (``coords``: optional mapped node coordinates;
         ``material``, ``void`` default to ``Material()``, ``VoidModel()``)."""
         material = Material() if material is None else material
         void = VoidModel() if void is None else void
         grads, weights = q4_geometry(mesh, coords, material.thickness)
-        return cls(mesh, material, void, grads, weights, j_min_ratio)
+        if material_elements is not None:
+            material_elements = np.unique(np.asarray(material_elements, np.int64))
+            if material_elements.size == 0 or material_elements[0] < 0 \
+                    or material_elements[-1] >= mesh.n_elements:
+                raise ValueError(f"ElasticTerm: material_elements must be element ids in [0, "
+                                 f"{mesh.n_elements}), at least one")
+        return cls(mesh, material, void, grads, weights, j_min_ratio, material_elements)
 
     @functools.cached_property
     def k_lin(self) -> np.ndarray:
@@ -205,30 +217,60 @@ class ElasticTerm:
     def _rho(self, data):
         return jnp.reshape(data["densities"], (self.mesh.n_elements,))
 
-    def _density(self, h, gamma):
-        """Energy density (MPa) at one Gauss point with displacement gradient ``h [2, 2]``."""
-        m = self.material
-        w_lin = linear_energy_density(h, m.mu, m.lam, m.plane)
-        return w_lin + self._correction(h, gamma) if self.nonlinear else w_lin
+    def admits(self, data):
+        """Whether every element outside ``material_elements`` is void (bool scalar)."""
+        if self.material_elements is None:
+            return jnp.asarray(True)
+        outside = np.ones(self.mesh.n_elements, bool)
+        outside[self.material_elements] = False
+        rho = self._rho(data)[jnp.asarray(np.flatnonzero(outside))]
+        return ~jnp.any(self.void.is_material(rho))
 
-    def _gauss_state(self, u, data):
-        """Displacement gradients ``[n_el, 4, 2, 2]``, Gauss weights x stiffness ``[n_el, 4]``
-        and thresholds ``gamma`` ``[n_el]``."""
-        rho = self._rho(data)
-        ue = u[jnp.asarray(self.mesh.element_dofs)].reshape(-1, 4, 2)
-        h = jnp.einsum("eai,eqaj->eqij", ue, jnp.asarray(self.grads, u.dtype))
-        ws = jnp.asarray(self.weights, u.dtype) * self.void.stiffness(rho).astype(u.dtype)[:, None]
+    def _gauss_state(self, u, data, elements=None):
+        """Displacement gradients ``[n, 4, 2, 2]``, Gauss weights x stiffness ``[n, 4]`` and
+        thresholds ``gamma`` ``[n]`` of the ``elements`` (int, static; default all)."""
+        pick = slice(None) if elements is None else elements
+        rho = self._rho(data)[pick]
+        ue = u[jnp.asarray(self.mesh.element_dofs[pick])].reshape(-1, 4, 2)
+        h = jnp.einsum("eai,eqaj->eqij", ue, jnp.asarray(self.grads[pick], u.dtype))
+        ws = (jnp.asarray(self.weights[pick], u.dtype)
+              * self.void.stiffness(rho).astype(u.dtype)[:, None])
         return h, ws, self.void.gamma(rho).astype(u.dtype)
 
-    def element_energies(self, u, data):
-        """Energy of each element (N mm), ``[n_el]``; ``+inf`` where a Gauss point inverts."""
-        h, ws, gamma = self._gauss_state(u, data)
-        w = jax.vmap(jax.vmap(self._density, (0, None)))(h, gamma)
+    def _on_material(self, part):
+        """``part [n_m, ...]``, given on the ``material_elements``, as ``[n_el, ...]`` with
+        zeros elsewhere (a gather: XLA's scatter is far slower on the CPU)."""
+        if self.material_elements is None:
+            return part
+        slot = np.full(self.mesh.n_elements, len(self.material_elements))
+        slot[self.material_elements] = np.arange(len(self.material_elements))
+        padded = jnp.concatenate([part, jnp.zeros((1, *part.shape[1:]), part.dtype)])
+        return padded[jnp.asarray(slot)]
+
+    def _linear_energies(self, u, data):
+        m = self.material
+        h, ws, _ = self._gauss_state(u, data)
+        w = jax.vmap(jax.vmap(lambda hq: linear_energy_density(hq, m.mu, m.lam, m.plane)))(h)
         return jnp.sum(ws * w, axis=1)
+
+    def _corrections(self, u, data):
+        """Finite-strain correction of each of the ``material_elements`` (N mm), ``[n_m]``."""
+        h, ws, gamma = self._gauss_state(u, data, self.material_elements)
+        return jnp.sum(ws * jax.vmap(jax.vmap(self._correction, (0, None)))(h, gamma), axis=1)
+
+    def element_energies(self, u, data):
+        """Energy of each element (N mm), ``[n_el]``; ``+inf`` where a Gauss point inverts:
+        the linear energy of every element plus the finite-strain correction of the
+        ``material_elements``."""
+        energies = self._linear_energies(u, data)
+        if not self.nonlinear:
+            return energies
+        return energies + self._on_material(self._corrections(u, data))
 
     def energy(self, u, data):
         """Elastic energy (N mm) of displacement ``u [n_dofs]`` (mm)."""
-        return jnp.sum(self.element_energies(u, data))
+        energy = jnp.sum(self._linear_energies(u, data))
+        return energy + jnp.sum(self._corrections(u, data)) if self.nonlinear else energy
 
     def _correction(self, h, gamma):
         """``W_NH(gamma h) - W_lin(gamma h)`` (MPa) at one Gauss point."""
@@ -262,11 +304,12 @@ class ElasticTerm:
               * jnp.asarray(self.k_lin, u.dtype))
         if not self.nonlinear:
             return ke
-        h, ws, gamma = self._gauss_state(u, data)
+        idx = self.material_elements
+        h, ws, gamma = self._gauss_state(u, data, idx)
         tangent = self._correction_tangent(h, gamma)
-        grads = jnp.asarray(self.grads, u.dtype)
+        grads = jnp.asarray(self.grads if idx is None else self.grads[idx], u.dtype)
         corr = jnp.einsum("eq,eqaj,eqijkl,eqbl->eaibk", ws, grads, tangent, grads)
-        return ke + corr.reshape(-1, 8, 8)
+        return ke + self._on_material(corr.reshape(-1, 8, 8))
 
     def max_step(self, u, du, data):
         """Largest step ``alpha`` in (0, 1] along ``du`` keeping ``J >= j_min_ratio J(u)``.
@@ -276,8 +319,8 @@ class ElasticTerm:
         """
         if not self.nonlinear:
             return jnp.ones((), u.dtype)
-        h, _, gamma = self._gauss_state(u, data)
-        dh, _, _ = self._gauss_state(du, data)
+        h, _, gamma = self._gauss_state(u, data, self.material_elements)
+        dh, _, _ = self._gauss_state(du, data, self.material_elements)
         h = gamma[:, None, None, None] * h
         dh = gamma[:, None, None, None] * dh
         f = h + jnp.eye(2, dtype=u.dtype)

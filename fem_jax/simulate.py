@@ -121,6 +121,10 @@ class Scene:
         increment, scaled to this step's (where the controlled DOFs move along the same
         direction and the extrapolated state is admissible: no inversion, no contact crossed),
         instead of the tangent predictor from the last state.
+      material_elements: optional sorted int ``[n_m]``, the only elements that may hold
+        material (a design's admissible region): the finite-strain part of the elastic energy
+        is computed on these alone (:class:`~fem_jax.hyperelastic.ElasticTerm`); a design with
+        material elsewhere is not simulated (``INVALID_INPUT``).
     """
 
     mesh: StructuredMesh
@@ -139,6 +143,7 @@ class Scene:
     contact: ContactModel | None = None
     adaptive: AdaptiveSteps | None = None
     extrapolate: bool = False
+    material_elements: np.ndarray | None = None
 
     def __post_init__(self):
         n = self.mesh.n_dofs
@@ -321,7 +326,8 @@ def make_simulator(scene: Scene):
     :class:`~fem_jax.contact.layer.ContactLayer` or ``None``.
     """
     mesh = scene.mesh
-    elastic = ElasticTerm.create(mesh, scene.material, scene.void, scene.coords)
+    elastic = ElasticTerm.create(mesh, scene.material, scene.void, scene.coords,
+                                 material_elements=scene.material_elements)
     terms = [elastic]
     if scene.loads:
         terms.append(LoadTerm())
@@ -385,9 +391,11 @@ def make_simulator(scene: Scene):
         dirichlet_path = jnp.asarray(dirichlet_path, dtype)
         if densities.shape != mesh.shape:
             raise ValueError(f"densities must be {mesh.shape}, got {densities.shape}")
-        # Invalid designs (non-finite input, densities outside [0, 1]) are not simulated: they
-        # run on zeros, so nothing non-finite enters the kernel, and report INVALID_INPUT.
+        # Invalid designs (non-finite input, densities outside [0, 1], material outside the
+        # scene's material elements) are not simulated: they run on zeros, so nothing
+        # non-finite enters the kernel, and report INVALID_INPUT.
         valid = (jnp.all(jnp.isfinite(densities)) & jnp.all((densities >= 0) & (densities <= 1))
+                 & elastic.admits({"densities": densities})
                  & jnp.all(jnp.isfinite(dirichlet_path)) & jnp.all(jnp.isfinite(u0))
                  & jnp.all(jnp.isfinite(v0)))
         if load_path is not None:

@@ -128,7 +128,9 @@ def evaluate(config, spec, rho: np.ndarray):
     """Objective ``[B]`` and status ``[B]`` of densities ``rho [B, nely, nelx]`` in scenario
     ``spec`` on the mesh and set-up of ``config`` (the 4-objective study's configuration)."""
     task = make_task(config)
-    scenario = build_scenario(spec, config.grasp, task.mesh, task.scenarios[0].scene.material)
+    scene = task.scenarios[0].scene
+    scenario = build_scenario(spec, config.grasp, task.mesh, scene.material,
+                              scene.material_elements)
     value, status, _ = jax.jit(lambda r: task.simulate(r, scenario))(jnp.asarray(rho))
     return np.asarray(value), np.asarray(status)
 

@@ -188,8 +188,10 @@ def _check_polygon(where, s, box) -> None:
                           f"outside the domain [{box[0]}, {box[1]}] x [{box[2]}, {box[3]}]")
 
 
-def build_scenario(spec, setup, mesh: StructuredMesh, material: Material) -> Scenario:
-    """The scene, pad path and object of one scenario on ``mesh``."""
+def build_scenario(spec, setup, mesh: StructuredMesh, material: Material,
+                   material_elements=None) -> Scenario:
+    """The scene, pad path and object of one scenario on ``mesh``; ``material_elements``: the
+    elements the designs may fill (:class:`~fem_jax.simulate.Scene`; default all)."""
     n_close, n_pull = spec.close_steps, spec.pull_steps
     n = n_close + n_pull
     k = np.arange(1, n + 1)
@@ -224,7 +226,8 @@ def build_scenario(spec, setup, mesh: StructuredMesh, material: Material) -> Sce
                 if spec.step_levels > 0 else None)
     scene = Scene(mesh, dirichlet, pad_of_dof, 2, material, inertia=spec.inertia,
                   dt=spec.duration / n, newton=newton, contact=contact, adaptive=adaptive,
-                  extrapolate=setup.extrapolate and not spec.inertia)
+                  extrapolate=setup.extrapolate and not spec.inertia,
+                  material_elements=material_elements)
     return Scenario(spec.name, spec, scene, path, tr[:, 1, :].copy(), obstacle,
                     make_simulator(scene))
 
@@ -500,7 +503,10 @@ def make_grasp_task(config) -> GraspTask:
     space = DesignSpace.with_fixed_points(g.n_max, bounds, points, d_max=g.d_max, th_max=g.th_max)
     material = Material(E=setup.E, nu=setup.nu, thickness=setup.thickness)
     try:
-        scenarios = tuple(build_scenario(s, setup, mesh, material) for s in config.scenario)
+        # The rasteriser leaves every element outside the (element-rounded) region empty.
+        inside = np.flatnonzero(admissible_fraction(mesh, region).ravel() >= 1.0 - 1e-9)
+        scenarios = tuple(build_scenario(s, setup, mesh, material, inside)
+                          for s in config.scenario)
     except ValueError as err:
         raise ConfigError(f"scenario: {err}") from None
     features = check_names(config.descriptor.features or DEFAULT_DESCRIPTOR)

@@ -202,3 +202,57 @@ def test_element_hessians_are_the_hessian_of_the_energy(plane):
         K[np.ix_(d, d)] += ke[e]
     ref = np.asarray(jax.hessian(term.energy)(u, data))
     np.testing.assert_allclose(K, ref, rtol=0, atol=1e-11 * np.abs(ref).max())
+
+
+@pytest.mark.parametrize("outside", [0.0, 0.0099])
+def test_material_elements_leave_energy_gradient_tangent_and_step_filter_unchanged(outside):
+    """The finite-strain part computed on the elements that may hold material alone gives the
+    energy, its gradient, the element Hessians and the step filter of every element computed,
+    when the elements outside are void (0 or just below the void threshold), at a large
+    deformation with void, faint and solid elements inside."""
+    mesh = StructuredMesh(8, 5, 8.0, 5.0)
+    rng = np.random.default_rng(3)
+    inside = np.flatnonzero(rng.uniform(size=mesh.n_elements) < 0.6)
+    rho = np.full(mesh.n_elements, outside)
+    rho[inside] = rng.choice([0.0, 0.005, 0.011, 0.3, 1.0], size=inside.size)
+    material = Material(E=1.5, nu=0.45)
+    every = ElasticTerm.create(mesh, material)
+    some = ElasticTerm.create(mesh, material, material_elements=inside[::-1])
+    data = {"densities": jnp.asarray(rho.reshape(mesh.shape))}
+    u = jnp.asarray(0.05 * rng.standard_normal(mesh.n_dofs))
+    du = jnp.asarray(0.5 * rng.standard_normal(mesh.n_dofs))
+    assert bool(some.admits(data)) and bool(every.admits(data))
+    e_all, g_all = jax.value_and_grad(every.energy)(u, data)
+    e_some, g_some = jax.value_and_grad(some.energy)(u, data)
+    np.testing.assert_allclose(e_some, e_all, rtol=1e-13)
+    np.testing.assert_allclose(some.element_energies(u, data), every.element_energies(u, data),
+                               rtol=1e-12, atol=1e-15 * float(e_all))
+    np.testing.assert_allclose(g_some, g_all, rtol=0, atol=1e-13 * np.abs(g_all).max())
+    np.testing.assert_allclose(some.element_hessians(u, data), every.element_hessians(u, data),
+                               rtol=0, atol=1e-13 * np.abs(every.k_lin).max())
+    alpha = every.max_step(u, du, data)
+    assert 0 < float(alpha) < 1  # the filter is active on this step
+    assert float(some.max_step(u, du, data)) == float(alpha)
+
+
+@pytest.mark.parametrize("outside, admitted", [(0.0099, True), (0.0101, False), (1.0, False)])
+def test_material_outside_the_material_elements_is_an_invalid_input(outside, admitted):
+    """``admits`` is false as soon as an element outside is material (rho > 0.01), and the
+    simulator then reports INVALID_INPUT for that design without simulating it."""
+    mesh = StructuredMesh(6, 3, 6.0, 3.0)
+    inside = np.arange(mesh.n_elements - 1)  # all but the last element
+    rho = np.ones(mesh.shape)
+    rho.flat[-1] = outside
+    term = ElasticTerm.create(mesh, Material(), material_elements=inside)
+    assert bool(term.admits({"densities": jnp.asarray(rho)})) == admitted
+    left = np.flatnonzero(mesh.coords[:, 0] == 0.0)
+    dirichlet, pad_of_dof, path = pad_dirichlet(mesh, [left], np.zeros((2, 1, 2)))
+    scene = Scene(mesh, dirichlet, pad_of_dof, 1, Material(), loads=True,
+                  material_elements=inside)
+    load = np.zeros((2, mesh.n_dofs))
+    load[:, 2 * int(np.argmax(mesh.coords[:, 0])) + 1] = [-0.01, -0.02]
+    hist = jax.jit(make_simulator(scene))(jnp.asarray(rho), jnp.asarray(path), jnp.asarray(load))
+    expected = NewtonStatus.CONVERGED if admitted else NewtonStatus.INVALID_INPUT
+    assert int(hist.status) == expected
+    with pytest.raises(ValueError, match="material_elements"):
+        ElasticTerm.create(mesh, Material(), material_elements=[mesh.n_elements])
