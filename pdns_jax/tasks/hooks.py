@@ -27,6 +27,7 @@ Geometry, all host-side (NumPy and Shapely, once per run):
 from __future__ import annotations
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import shapely
 
@@ -135,4 +136,4 @@ def hook_population(key: jax.Array, task, pop_size: int, n_alive: int,
     tip = np.argmin(gap, axis=1)
     nodes[np.arange(pop_size), tip, :2] = t_gene
     nodes[np.arange(pop_size), tip, 2] *= 0.5
-    return Population(jax.numpy.asarray(nodes), pop.alive)
+    return Population(jnp.asarray(nodes), pop.alive)
