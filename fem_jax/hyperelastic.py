@@ -239,7 +239,7 @@ class ElasticTerm:
 
     def _on_material(self, part):
         """``part [n_m, ...]``, given on the ``material_elements``, as ``[n_el, ...]`` with
-        zeros elsewhere (a gather: XLA's scatter is far slower on the CPU)."""
+        zeros elsewhere (a gather: the scatter-add it replaced measured slower on the CPU)."""
         if self.material_elements is None:
             return part
         slot = np.full(self.mesh.n_elements, len(self.material_elements))
