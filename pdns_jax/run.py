@@ -134,7 +134,11 @@ def initial_state(config, task, engine, evaluate, *, shape_only: bool = False) -
     key = jax.random.key(config.run.seed)
     k_pop, k_run = jax.random.split(key)
     n = config.algorithm.pop_size
-    pop = initial_designs(k_pop, config, task, n)
+    if shape_only:  # the shapes of any draw (hooks included): nothing drawn on the host
+        pop = jax.eval_shape(lambda k: random_population(k, task.space, n,
+                                                         config.genotype.n_init), k_pop)
+    else:
+        pop = initial_designs(k_pop, config, task, n)
     init = jax.jit(lambda pop, ev: engine.init_evaluated(k_run, _tracked(pop, ev), ev.objectives,
                                                          ev.descriptors, ev.constraints))
     if shape_only:  # the task's own evaluation has the sharded one's shapes

@@ -210,6 +210,9 @@ def path_population(key: jax.Array, space: DesignSpace, ends, ways, n_alive: int
                          f"{ways.shape}")
     pop_size, n_chains = ends.shape[:2]
     _check_sizes(space, pop_size, n_alive)
+    if not ((np.asarray(ends) >= 0) & (np.asarray(ends) < space.n_fixed)).all():
+        raise ValueError(f"ends must name boundary-condition nodes, rows 0 .. "
+                         f"{space.n_fixed - 1}")
     n_fixed = space.n_fixed
     base = random_population(key, space, pop_size, n_alive)
     chain = np.arange(n_alive) % n_chains  # static: node i lies on chain i % n_chains

@@ -502,14 +502,15 @@ def make_grasp_task(config) -> GraspTask:
     bounds = (setup.x0, setup.x0 + setup.width, setup.y0, setup.y0 + setup.height)
     space = DesignSpace.with_fixed_points(g.n_max, bounds, points, d_max=g.d_max, th_max=g.th_max)
     material = Material(E=setup.E, nu=setup.nu, thickness=setup.thickness)
+    rasteriser = Rasteriser(mesh, region)
     try:
         # The rasteriser leaves every element outside the (element-rounded) region empty.
-        inside = np.flatnonzero(admissible_fraction(mesh, region).ravel() >= 1.0 - 1e-9)
+        inside = np.flatnonzero(rasteriser.admissible.ravel() >= 1.0 - 1e-9)
         scenarios = tuple(build_scenario(s, setup, mesh, material, inside)
                           for s in config.scenario)
     except ValueError as err:
         raise ConfigError(f"scenario: {err}") from None
     features = check_names(config.descriptor.features or DEFAULT_DESCRIPTOR)
     on_cpu = jax.default_backend() == "cpu"
-    return GraspTask(scenarios, space, Rasteriser(mesh, region), t.volfrac, features,
+    return GraspTask(scenarios, space, rasteriser, t.volfrac, features,
                      fem_batch=1 if on_cpu else None)

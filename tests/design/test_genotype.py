@@ -151,3 +151,6 @@ def test_path_population_checks_its_shapes(space):
     with pytest.raises(ValueError, match="n_alive"):
         path_population(jax.random.key(0), space, np.zeros((3, 1, 2), int) + [0, 1],
                         np.zeros((3, 1, 0, 2)), 11)
+    with pytest.raises(ValueError, match="boundary-condition nodes"):
+        path_population(jax.random.key(0), space, np.zeros((3, 1, 2), int) + [0, 2],
+                        np.zeros((3, 1, 0, 2)), 4)
