@@ -22,7 +22,9 @@ steps, sets of 30 / 8 / 20 / 1 designs, 9 offsets): weeks on a 2-core CPU, meant
 ``--scale small`` is the 1 mm mesh and step counts of ``configs/grasp_small.toml``, N = 16 for
 8 generations, sets of 6 / 2 / 4 / 1 designs, 5 offsets: on a 2-core CPU about 40 min for the
 runs (two at a time), 30 min for the grid and 11 min for the unseen objects
-(``docs/studies.md``).
+(``docs/studies.md``). ``--scale reach`` is the small scale with a quarter of each initial
+population drawn as hooks, N = 32 for 10 generations and a seed per run: a budget at which
+the searches hold the small disc and the pin.
 """
 
 from __future__ import annotations
@@ -54,6 +56,14 @@ SCALES = {
               "steps": _SMALL_STEPS,
               "sets": {"random_4obj": 6, "elites": 2, "random_2obj": 4}},
 }
+# ``reach``: the small scale's mesh and steps, a quarter of every initial population drawn as
+# hooks (``genotype.hooks``, docs/studies.md) so that the searches meet the small disc and the
+# pin, N = 32 for 10 generations, and a seed of its own per run.
+SCALES["reach"] = {**SCALES["small"], "seeds": True,
+                   "overrides": [o for o in SCALES["small"]["overrides"]
+                                 if not o.startswith(("algorithm.", "budget."))]
+                   + ["algorithm.pop_size=32", "algorithm.n_offspring=32",
+                      "budget.generations=10", "genotype.hooks=0.25"]}
 
 
 def study_dir(scale: str) -> Path:
@@ -67,6 +77,8 @@ def run_overrides(name: str, scale: str) -> list[str]:
     objectives = name.split("_")[1:] or ["f1", "f2", "f3", "f4"]
     if not {"f1", "f2"} & set(objectives):
         sets.append(f"grasp.keep_out={_LARGE_DISC}")  # one design region for every run
+    if s.get("seeds"):
+        sets.append(f"run.seed={RUNS.index(name)}")
     if s["steps"]:
         for f in objectives:
             close, pull = s["steps"][f]
