@@ -1,6 +1,7 @@
 """The paper's robustness study end to end (paper section "Robustness to perturbations").
 
-    python benchmarks/studies.py runs   [--scale small|paper] [--jobs 2]
+    python benchmarks/studies.py runs   [--scale small|reach|paper] [--jobs 2]
+    python benchmarks/studies.py summary [--scale ...]
     python benchmarks/studies.py sets   [--scale ...]
     python benchmarks/studies.py grid   [--scale ...]
     python benchmarks/studies.py unseen [--scale ...]
@@ -10,7 +11,9 @@
 f4 with f1, f2, f3) as ordinary ``pdns_jax.run`` run folders under ``runs/study_<scale>/``, from
 ``configs/grasp_*.toml``; a finished run is skipped, an interrupted one resumed. Every run
 evolves in the 4-objective run's design region: runs without the large disc keep clear of it
-(``grasp.keep_out``), so that no design starts inside an object it was not trained on. ``sets``
+(``grasp.keep_out``), so that no design starts inside an object it was not trained on.
+``summary`` tabulates the finished runs' fronts (``runs.json``: sizes, best objectives, how
+many front designs hold each object, the initial population's best). ``sets``
 extracts the thirteen design sets (:func:`pdns_jax.analysis.studies.extract_design_sets`), ``grid``
 evaluates them on the four scenarios with the object moved along x and draws the 4x4 figure,
 ``unseen`` evaluates every design of the sets on the concave column and the coral and keeps
@@ -126,6 +129,44 @@ def launch_runs(scale: str, jobs: int, generations: int | None = None) -> None:
         raise SystemExit("failed runs: " + ", ".join(failed))
 
 
+def summarise_runs(scale: str) -> dict:
+    """Per finished run: generations, evaluations, wall time from the first to the last logged
+    generation, the final front's size (distinct designs), its best objectives, how many of its
+    distinct designs hold each object (objective < 0) and all of them, and the best feasible
+    objectives of the initial population. Writes ``runs.json`` and prints a table."""
+    from pdns_jax.analysis.analyse import feasible_population
+    from pdns_jax.runtime.results import load
+
+    d = study_dir(scale)
+    summary = {}
+    for name in RUNS:
+        res = load(d / name) if (d / name / "results.h5").exists() else {"front": None}
+        if res["front"] is None:
+            print(f"{name}: not finished, left out ({d / name})")
+            continue
+        gens = res["generations"]
+        front = np.unique(np.asarray(res["front"]["objectives"], float), axis=0)
+        g0 = np.asarray(gens[0]["objectives"], float)[feasible_population(gens[0])]
+        summary[name] = {
+            "generations": int(gens[-1]["generation"]), "evaluations": int(gens[-1]["n_evals"]),
+            "minutes": (gens[-1]["time"] - gens[0]["time"]) / 60.0,
+            "front": len(res["front"]["objectives"]), "front_distinct": len(front),
+            "best": front.min(0).tolist(), "holds": (front < 0).sum(0).tolist(),
+            "holds_all": int((front < 0).all(1).sum()),
+            "best_generation_0": g0.min(0).tolist() if len(g0) else None}
+    (d / "runs.json").write_text(json.dumps(summary, indent=1), encoding="utf-8")
+    print("| run | generations | evaluations | wall time (min) | front (distinct) | best "
+          "objectives | distinct front designs holding each object (all) | best at "
+          "generation 0 |\n|---|---|---|---|---|---|---|---|")
+    for name, r in summary.items():
+        g0 = ", ".join(f"{v:.3g}" for v in r["best_generation_0"] or [])
+        print(f"| {name} | {r['generations']} | {r['evaluations']} | {r['minutes']:.1f} | "
+              f"{r['front']} ({r['front_distinct']}) | "
+              f"{', '.join(f'{v:.3g}' for v in r['best'])} | "
+              f"{', '.join(map(str, r['holds']))} ({r['holds_all']}) | {g0} |")
+    return summary
+
+
 def _offsets(scale: str) -> list[float]:
     return list(np.linspace(-10.0, 10.0, 9 if scale == "paper" else 5))
 
@@ -233,13 +274,15 @@ def unseen_objects(scale: str) -> dict:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("step", choices=("runs", "sets", "grid", "unseen", "all"))
+    parser.add_argument("step", choices=("runs", "summary", "sets", "grid", "unseen", "all"))
     parser.add_argument("--scale", choices=tuple(SCALES), default="small")
     parser.add_argument("--jobs", type=int, default=2, help="runs launched at once")
     parser.add_argument("--generations", type=int, help="extend the runs to this budget")
     args = parser.parse_args(argv)
     if args.step in ("runs", "all"):
         launch_runs(args.scale, args.jobs, args.generations)
+    if args.step in ("summary", "all"):
+        summarise_runs(args.scale)
     if args.step in ("sets", "all"):
         extract_sets(args.scale)
     if args.step in ("grid", "all"):
