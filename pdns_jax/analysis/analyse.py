@@ -10,7 +10,8 @@ size but once in the statistics of the front. Computed:
 - the front size against the population size;
 - PCA of the front's objectives, each standardised (zero mean, unit standard deviation; an
   objective constant on the front is only centred): explained variance of PC1 and of PC1 + PC2,
-  and the front and the elites projected on the first two components;
+  the components' loadings (which objectives each separates), and the front and the elites
+  projected on the first two components;
 - Pearson correlation matrices of the objectives over the population and over the front (an
   entry is None where an objective is constant);
 
@@ -115,7 +116,7 @@ def analyse(res: dict, names, k: int = 8) -> dict:
         "elites": {n: [int(i) for i in e] for n, e in zip(names, elite_rows, strict=True)},
         "population_correlation": _json_matrix(correlations(f_pop)),
         "front_correlation": _json_matrix(correlations(f_front)),
-        "pc1": None, "pc12": None, "explained_variance": None,
+        "pc1": None, "pc12": None, "explained_variance": None, "components": None,
     }
     arrays = {"objectives": np.asarray(last["objectives"], float), "front": front,
               "elites": elite_rows}
@@ -123,7 +124,8 @@ def analyse(res: dict, names, k: int = 8) -> dict:
         p = pca(f_front)
         ex = p["explained"]
         out.update(pc1=float(ex[0]), pc12=float(ex[:2].sum()),
-                   explained_variance=[float(v) for v in ex])
+                   explained_variance=[float(v) for v in ex],
+                   components=_json_matrix(p["components"]))
         arrays["pca"] = p
     out["_arrays"] = arrays
     return out

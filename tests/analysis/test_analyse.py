@@ -67,6 +67,10 @@ def test_front_size_pca_and_correlations_match_the_construction(synthetic_run):
     s = f[is_front][:, 2]
     assert a["pc1"] == pytest.approx(0.5 * (1 + abs(np.corrcoef(t, s)[0, 1])), rel=1e-9)
     assert sum(a["explained_variance"]) == pytest.approx(1.0)
+    # ... along (1, -1, sign r, -sign r) / 2: each objective loads equally, f2 against f1.
+    pc1 = np.asarray(a["components"][0])
+    np.testing.assert_allclose(np.abs(pc1), 0.5, atol=1e-6)
+    assert pc1[0] == pytest.approx(-pc1[1], abs=1e-6) and pc1[2] == pytest.approx(-pc1[3], abs=1e-6)
     # Correlations against NumPy's on the same rows.
     ok = constraints <= 0
     np.testing.assert_allclose(a["population_correlation"], np.corrcoef(f[ok].T), atol=1e-6)
