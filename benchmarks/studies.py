@@ -27,7 +27,8 @@ steps, sets of 30 / 8 / 20 / 1 designs, 9 offsets): weeks on a 2-core CPU, meant
 runs (two at a time), 30 min for the grid and 11 min for the unseen objects
 (``docs/studies.md``). ``--scale reach`` is the small scale with a quarter of each initial
 population drawn as hooks, N = 32 for 10 generations and a seed per run: a budget at which
-the searches hold the small disc and the pin.
+the searches hold the small disc and the pin; on a 2-core CPU 77 min for the runs (two at a
+time), 30 min for the grid and 18 min for the unseen objects, side by side.
 """
 
 from __future__ import annotations
