@@ -47,8 +47,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 RUNS = ("4obj", "1obj_f1", "1obj_f2", "1obj_f3", "1obj_f4", "2obj_f4_f1", "2obj_f4_f2",
         "2obj_f4_f3")
-# The order the runs start in: the longest first (at ``reach`` the 1-objective runs take 2-18
-# minutes, the 4-objective run 43), so that parallel workers finish together.
+# The order the runs start in: the longest first (at ``reach`` the 1-objective runs take 5-20
+# minutes end to end, the 4-objective run 51), so that parallel workers finish together.
 _LAUNCH_ORDER = ("4obj", "2obj_f4_f1", "2obj_f4_f2", "2obj_f4_f3", "1obj_f3", "1obj_f4",
                  "1obj_f2", "1obj_f1")
 # The large disc of f1 and f2 (x, y, diameter); it covers the small disc and the pin, so a
@@ -127,7 +127,7 @@ def launch_runs(scale: str, jobs: int, generations: int | None = None) -> None:
     failed = []
     with ThreadPoolExecutor(jobs) as pool:
         for name, rc, seconds in pool.map(lambda n: _launch(n, scale, generations),
-                                              _LAUNCH_ORDER):
+                                              sorted(RUNS, key=_LAUNCH_ORDER.index)):
             print(f"{name:12s} exit {rc}  {seconds / 60:5.1f} min", flush=True)
             if rc != 0:
                 failed.append(f"{name} (exit {rc}, see {study_dir(scale) / name}.log)")
