@@ -18,7 +18,8 @@ Usage::
 
 ``--steps M`` multiplies every scenario's closure and pull steps of ``--config`` by M
 (``--close M`` or ``--pull M`` only one phase); ``--set`` passes any other config change
-(``scenario.f1.step_levels=3``, ``grasp.newton_rtol=1e-5``, ``task.nelx=100``, ...). Each
+(``scenario.f1.step_levels=3``, ``grasp.newton_rtol=1e-5``, ``task.nelx=100``, ...);
+``--scenarios f1,f4`` simulates only those (a table leaves the others' cells empty). Each
 design is simulated alone (jitted once per scenario; compile time reported apart).
 """
 
@@ -83,6 +84,12 @@ def measure(args):
     close = args.close or args.steps
     pull = args.pull or args.steps
     config = config_lib.load(args.config, step_overrides(config, close, pull) + args.set)
+    if args.scenarios:
+        names = args.scenarios.split(",")
+        unknown = set(names) - {s.name for s in config.scenario}
+        if unknown:
+            raise SystemExit(f"--scenarios: no scenario named {sorted(unknown)} in {args.config}")
+        config.scenario = [s for s in config.scenario if s.name in names]
     task = make_task(config)
     saved = np.load(args.designs)
     ids = np.arange(saved["nodes"].shape[0])
@@ -102,9 +109,12 @@ def measure(args):
 
 def errors(ref, other, floor):
     """Relative errors ``|v - v_ref| / max(|v_ref|, floor)`` per scenario over the designs both
-    files hold; ``floor`` (per scenario) keeps designs that hold nothing from dividing by 0."""
+    files hold (scenarios ``other`` did not simulate are left out); ``floor`` (per scenario)
+    keeps designs that hold nothing from dividing by 0."""
     out = {}
     for name, r in ref["scenarios"].items():
+        if name not in other["scenarios"]:
+            continue
         o = other["scenarios"][name]
         by_id = {i: d for i, d in zip(other["ids"], o["designs"], strict=True)}
         pairs = [(d, by_id[i]) for i, d in zip(ref["ids"], r["designs"], strict=True)
@@ -150,11 +160,15 @@ def table(paths, floor_rel):
         err = errors(ref, f, floor)
         cells, times = [], []
         for n in names:
+            if n not in err:
+                cells.append("")
+                continue
             e, t, hold = err[n]
             cells.append(f"{100 * np.median(e[hold]):.1f} / {100 * np.percentile(e[hold], 90):.1f}"
                          f" ({100 * np.percentile(e, 90):.1f}) %, {np.median(t):.2f} s")
             times.append(t.mean())
-        print(f"| {f['name']} | " + " | ".join(cells) + f" | {np.mean(times):.2f} |")
+        mean = f"{np.mean(times):.2f}" if times else ""
+        print(f"| {f['name']} | " + " | ".join(cells) + f" | {mean} |")
 
 
 def main():
@@ -171,6 +185,7 @@ def main():
     ap.add_argument("--close", type=int, default=0)
     ap.add_argument("--pull", type=int, default=0)
     ap.add_argument("--set", action="append", default=[])
+    ap.add_argument("--scenarios", help="comma-separated scenario names to simulate (all)")
     ap.add_argument("--out", default="grasp_accuracy.json")
     ap.add_argument("--table", nargs="+", metavar="JSON")
     ap.add_argument("--floor", type=float, default=0.01,

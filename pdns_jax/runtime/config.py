@@ -107,6 +107,8 @@ class GraspConfig:
     dhat_rel: float = _field(0.1, lo=0.0, lo_open=True, hi=1.0,
                              doc="barrier reach relative to the element size")
     soft_radial: int = _field(16, lo=2, doc="soft objects: elements across the radius")
+    cover_penal: float = _field(3.0, lo=1.0, hi=5.0,
+                                doc="stiffness of a partly covered element: E rho^cover_penal")
     newton_rtol: float = _field(1e-8, lo=0.0, lo_open=True, doc="Newton relative tolerance")
     extrapolate: bool = _field(True, doc="start each load step's Newton solve from the last "
                                "step's increment (false: the tangent predictor)")
@@ -349,7 +351,7 @@ def _check_cross(config: Config) -> None:
                               f"{a.gradient_steps} with task.name = 'grasp'")
         if config.task.cover_penal != TaskConfig.cover_penal:
             raise ConfigError("task.cover_penal: applies to the structural tasks only (the grasp "
-                              "task's material model is in [grasp]), got "
+                              "task's is grasp.cover_penal), got "
                               f"{config.task.cover_penal} with task.name = 'grasp'")
     fid = config.fidelity
     if (fid.final_nelx > 0) != (fid.final_nely > 0):

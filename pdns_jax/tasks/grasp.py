@@ -56,6 +56,7 @@ import shapely
 
 from fem_jax.contact import ContactModel, Disc, Polygon, Wall
 from fem_jax.contact.soft import SoftDisc
+from fem_jax.hyperelastic import VoidModel
 from fem_jax.materials import Material
 from fem_jax.mesh import StructuredMesh
 from fem_jax.newton import NewtonConfig, NewtonStatus
@@ -224,8 +225,9 @@ def build_scenario(spec, setup, mesh: StructuredMesh, material: Material,
     newton = NewtonConfig(max_iters=spec.newton_iters, rtol=setup.newton_rtol)
     adaptive = (AdaptiveSteps(spec.step_levels, spec.step_rtol, spec.step_rows)
                 if spec.step_levels > 0 else None)
-    scene = Scene(mesh, dirichlet, pad_of_dof, 2, material, inertia=spec.inertia,
-                  dt=spec.duration / n, newton=newton, contact=contact, adaptive=adaptive,
+    scene = Scene(mesh, dirichlet, pad_of_dof, 2, material, VoidModel(penal=setup.cover_penal),
+                  inertia=spec.inertia, dt=spec.duration / n, newton=newton, contact=contact,
+                  adaptive=adaptive,
                   extrapolate=setup.extrapolate and not spec.inertia,
                   material_elements=material_elements)
     return Scenario(spec.name, spec, scene, path, tr[:, 1, :].copy(), obstacle,

@@ -55,6 +55,7 @@ def test_there_is_a_config_per_task_and_grasp_run():
         ("[task]\ncover_penal = 5.5", "task.cover_penal: must be <= 5.0"),
         ("[task]\nname = 'grasp'\ncover_penal = 1.0", "task.cover_penal: applies to the "
          "structural tasks only"),
+        ("[grasp]\ncover_penal = 0.9", "grasp.cover_penal: must be >= 1.0"),
         ("[run]\nprogress = 1", "run.progress: must be true or false"),
         ("[descriptor]\nfeatures = ['spread', 'nope']", "descriptor.features: unknown"),
         ("task = 3", "task: must be a section"),

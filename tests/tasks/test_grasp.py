@@ -227,6 +227,21 @@ def test_self_contact_flag_reaches_its_scene():
         assert on == {s: s == name for s in ("f1", "f2", "f3", "f4")}
 
 
+def test_cover_penal_is_the_stiffness_exponent_of_partly_covered_elements():
+    """``grasp.cover_penal`` p reaches every scene: an element covered by a fraction rho of
+    material has stiffness E rho^p (p = 3 by default); at or below the void threshold, the
+    floor."""
+    rho = jnp.array([0.0, 0.01, 0.0101, 0.25, 0.5, 0.99, 1.0])
+    for p in (1.0, 2.0, 3.0, 4.5):
+        config = small_config() if p == 3.0 else small_config(grasp={"cover_penal": p})
+        voids = {sc.scene.void for sc in make_task(config).scenarios}
+        assert len(voids) == 1
+        (void,) = voids
+        e_min = void.e_min
+        expect = np.where(rho > void.node_threshold, e_min + (1 - e_min) * rho**p, e_min)
+        np.testing.assert_allclose(np.asarray(void.stiffness(rho)), expect, rtol=1e-12)
+
+
 def test_keep_out_discs_leave_the_region_like_objects():
     """A run on the pin alone that keeps out of the large disc evolves in the same region as
     the run on all four objects."""
