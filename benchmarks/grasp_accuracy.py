@@ -36,6 +36,7 @@ import platform  # noqa: E402
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
 from grasp_speed import simulated_densities, time_scenarios  # noqa: E402  (benchmarks/)
+from scipy.stats import kendalltau  # noqa: E402
 
 try:  # the layer subpackages
     from pdns_jax.runtime import config as config_lib
@@ -169,6 +170,33 @@ def table(paths, floor_rel):
             times.append(t.mean())
         mean = f"{np.mean(times):.2f}" if times else ""
         print(f"| {f['name']} | " + " | ".join(cells) + f" | {mean} |")
+    print()
+    print("Order and bias against the reference: Kendall tau over the designs that hold the "
+          "object in either setting and converge in both (status 0), and the median ratio "
+          "v / v_ref over those that hold it in the reference.")
+    print()
+    print("| setting | " + " | ".join(names) + " |")
+    print("|---|" + "---:|" * len(names))
+    for f in files[1:]:
+        cells = [ranks(ref, f, n, floor[n]) for n in names]
+        print(f"| {f['name']} | " + " | ".join(cells) + " |")
+
+
+def ranks(ref, other, name, floor):
+    """Scenario ``name``'s ``+0.84 (x1.46, 22)``: Kendall tau, median ratio, designs compared."""
+    if name not in other["scenarios"]:
+        return ""
+    by_id = dict(zip(other["ids"], other["scenarios"][name]["designs"], strict=True))
+    pairs = [(a, by_id[i]) for i, a in zip(ref["ids"], ref["scenarios"][name]["designs"],
+                                           strict=True) if i in by_id]
+    a = np.array([p[0]["value"] for p in pairs])
+    b = np.array([p[1]["value"] for p in pairs])
+    ok = np.array([p[0]["status"] == 0 and p[1]["status"] == 0 for p in pairs])
+    held = np.abs(a) > floor
+    use = ok & (held | (np.abs(b) > floor))
+    tau = kendalltau(a[use], b[use]).statistic if use.sum() > 1 else float("nan")
+    ratio = np.median(b[ok & held] / a[ok & held]) if (ok & held).any() else float("nan")
+    return f"{tau:+.2f} (x{ratio:.2f}, {int(use.sum())})"
 
 
 def main():
