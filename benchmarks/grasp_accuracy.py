@@ -109,7 +109,8 @@ def measure(args):
 
 
 def errors(ref, other, floor):
-    """Relative errors ``|v - v_ref| / max(|v_ref|, floor)`` per scenario over the designs both
+    """Per scenario: relative errors ``|v - v_ref| / max(|v_ref|, floor)``, times, which
+    designs hold the object in ``ref`` and which converged in both, over the designs both
     files hold (scenarios ``other`` did not simulate are left out); ``floor`` (per scenario)
     keeps designs that hold nothing from dividing by 0."""
     out = {}
@@ -124,7 +125,8 @@ def errors(ref, other, floor):
                       for a, b in pairs])
         t = np.array([b["time"] for _, b in pairs])
         holding = np.array([abs(a["value"]) > floor[name] for a, _ in pairs])
-        out[name] = (e, t, holding)
+        converged = np.array([a["status"] == 0 and b["status"] == 0 for a, b in pairs])
+        out[name] = (e, t, holding, converged)
     return out
 
 
@@ -150,10 +152,11 @@ def table(paths, floor_rel):
           f"{floor_rel} max|v_ref|); {ref['machine']}, jax {ref['jax']}")
     names = list(ref["scenarios"])
     held = errors(ref, ref, floor)
-    print("Designs that hold the object (|v_ref| above the floor): " + ", ".join(
-        f"{n} {int(held[n][2].sum())} of {held[n][2].size}" for n in names) + ". Error: "
-        "median / p90 over those designs (p90 over all designs); time: median s per design "
-        "over all designs.")
+    print("Designs that hold the object (|v_ref| above the floor, converged): " + ", ".join(
+        f"{n} {int((held[n][2] & held[n][3]).sum())} of {held[n][2].size}" for n in names) +
+        ". Error: median / p90 over those designs (p90 over all designs), over the designs "
+        "that converge in both settings ([k failed]: designs left out); time: median s per "
+        "design over all designs.")
     print()
     print("| setting | " + " | ".join(names) + " | mean s per design-scenario |")
     print("|---|" + "---:|" * (len(names) + 1))
@@ -164,9 +167,12 @@ def table(paths, floor_rel):
             if n not in err:
                 cells.append("")
                 continue
-            e, t, hold = err[n]
-            cells.append(f"{100 * np.median(e[hold]):.1f} / {100 * np.percentile(e[hold], 90):.1f}"
-                         f" ({100 * np.percentile(e, 90):.1f}) %, {np.median(t):.2f} s")
+            e, t, hold, ok = err[n]
+            failed = f" [{int((~ok).sum())} failed]" if not ok.all() else ""
+            cells.append(f"{100 * np.median(e[hold & ok]):.1f} / "
+                         f"{100 * np.percentile(e[hold & ok], 90):.1f} "
+                         f"({100 * np.percentile(e[ok], 90):.1f}) %, {np.median(t):.2f} s"
+                         + failed)
             times.append(t.mean())
         mean = f"{np.mean(times):.2f}" if times else ""
         print(f"| {f['name']} | " + " | ".join(cells) + f" | {mean} |")
