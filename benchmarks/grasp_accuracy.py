@@ -108,19 +108,23 @@ def measure(args):
         json.dump(out, fh, indent=1)
 
 
+def paired(ref, other, name):
+    """``[(ref design, other design)]`` of scenario ``name`` over the designs both files hold."""
+    by_id = dict(zip(other["ids"], other["scenarios"][name]["designs"], strict=True))
+    return [(d, by_id[i]) for i, d in zip(ref["ids"], ref["scenarios"][name]["designs"],
+                                          strict=True) if i in by_id]
+
+
 def errors(ref, other, floor):
     """Per scenario: relative errors ``|v - v_ref| / max(|v_ref|, floor)``, times, which
     designs hold the object in ``ref`` and which converged in both, over the designs both
     files hold (scenarios ``other`` did not simulate are left out); ``floor`` (per scenario)
     keeps designs that hold nothing from dividing by 0."""
     out = {}
-    for name, r in ref["scenarios"].items():
+    for name in ref["scenarios"]:
         if name not in other["scenarios"]:
             continue
-        o = other["scenarios"][name]
-        by_id = {i: d for i, d in zip(other["ids"], o["designs"], strict=True)}
-        pairs = [(d, by_id[i]) for i, d in zip(ref["ids"], r["designs"], strict=True)
-                 if i in by_id]
+        pairs = paired(ref, other, name)
         e = np.array([abs(b["value"] - a["value"]) / max(abs(a["value"]), floor[name])
                       for a, b in pairs])
         t = np.array([b["time"] for _, b in pairs])
@@ -192,9 +196,7 @@ def ranks(ref, other, name, floor):
     """Scenario ``name``'s ``+0.84 (x1.46, 22)``: Kendall tau, median ratio, designs compared."""
     if name not in other["scenarios"]:
         return ""
-    by_id = dict(zip(other["ids"], other["scenarios"][name]["designs"], strict=True))
-    pairs = [(a, by_id[i]) for i, a in zip(ref["ids"], ref["scenarios"][name]["designs"],
-                                           strict=True) if i in by_id]
+    pairs = paired(ref, other, name)
     a = np.array([p[0]["value"] for p in pairs])
     b = np.array([p[1]["value"] for p in pairs])
     ok = np.array([p[0]["status"] == 0 and p[1]["status"] == 0 for p in pairs])

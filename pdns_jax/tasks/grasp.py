@@ -227,8 +227,7 @@ def build_scenario(spec, setup, mesh: StructuredMesh, material: Material,
                 if spec.step_levels > 0 else None)
     scene = Scene(mesh, dirichlet, pad_of_dof, 2, material, VoidModel(penal=setup.cover_penal),
                   inertia=spec.inertia, dt=spec.duration / n, newton=newton, contact=contact,
-                  adaptive=adaptive,
-                  extrapolate=setup.extrapolate and not spec.inertia,
+                  adaptive=adaptive, extrapolate=setup.extrapolate and not spec.inertia,
                   material_elements=material_elements)
     return Scenario(spec.name, spec, scene, path, tr[:, 1, :].copy(), obstacle,
                     make_simulator(scene))
