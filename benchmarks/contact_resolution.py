@@ -2,9 +2,9 @@
 several meshes: the force on the disc, the pull force and the counted contact length, beside
 the Hertz width that force would give (plane strain, one patch, a rigid cylinder of the disc's
 radius on a half-space of the finger's material: ``2a = 2 sqrt(4 P' R / (pi E*))``, ``P'`` the
-normal force per mm of depth). The simulator's contact length converges once a zone is about
-ten elements wide (``docs/contact.md``, Hertz table); a zone one or two elements wide is
-counted in whole segments.
+normal force per mm of depth). The simulator's contact length converges slowly with the
+elements across a zone (``docs/contact.md``, Hertz table: +29 % at three per half-width, +5 %
+at twelve); a zone one or two elements wide is counted in whole segments.
 
     PYTHONPATH=. python benchmarks/contact_resolution.py --select 0,21,26 --nelx 50,100,200 \\
         --out benchmarks/results/contact_resolution.json

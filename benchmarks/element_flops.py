@@ -1,13 +1,14 @@
 """Flop rate of the elastic element kernels of a grasp scene, against dense matmul on one core.
 
 For one design (default: the reference finger of ``--designs``) on the grasp mesh, each kernel
-Newton calls per iteration is jitted alone at a deformed state (the closure's pad displacement
-spread linearly over the mesh, strains of a few per cent): the element energies, the
-gradient, the element Hessians. XLA's own cost analysis gives the floating-point operations of
+Newton calls per iteration is jitted alone at a deformed state (a homogeneous field: 2 %
+stretch along x, 3 % shear, 1 % contraction along y): the element energies, the gradient, the
+element Hessians. XLA's own cost analysis gives the floating-point operations of
 each compiled kernel; the median of ``--repeats`` timed calls gives its rate. The reference is
 a float64 ``--matmul`` x ``--matmul`` matmul in the same process and thread settings.
 
-    PYTHONPATH=. python benchmarks/element_flops.py [--set task.nelx=100 --set task.nely=52]
+    PYTHONPATH=. taskset -c 1 python benchmarks/element_flops.py [--set task.nelx=100 \\
+        --set task.nely=52]
 """
 
 from __future__ import annotations
@@ -52,7 +53,7 @@ def main():
     ap.add_argument("--set", action="append", default=[])
     ap.add_argument("--designs", default="benchmarks/data/grasp_accuracy.npz")
     ap.add_argument("--design", type=int, default=0)
-    ap.add_argument("--repeats", type=int, default=20)
+    ap.add_argument("--repeats", type=int, default=50)
     ap.add_argument("--matmul", type=int, default=1000)
     args = ap.parse_args()
     jax.config.update("jax_enable_x64", True)
