@@ -1,12 +1,14 @@
 """What several benchmarks share: the hand-made fin-ray finger, its grasp scene on the large
-rigid or soft disc, and a timer that separates the first call (compile) from a warm one.
+rigid or soft disc, a timer that separates the first call (compile) from a warm one, and the
+harness that runs two programs of one grasp task side by side on saved designs.
 
-Used by ``contact_perf.py`` and ``accuracy_vs_time.py``; the scene is described in
-``contact_perf.py``'s docstring.
+Used by ``contact_perf.py`` and ``accuracy_vs_time.py`` (the scene is described in
+``contact_perf.py``'s docstring), ``elastic_subset.py`` and ``elastic_gradient.py``.
 """
 
 from __future__ import annotations
 
+import argparse
 import time
 
 import jax
@@ -97,3 +99,43 @@ def timed_repeats(fn, arg, repeats):
         out = jax.block_until_ready(fn(arg))
         times.append(time.perf_counter() - t)
     return out, first, times
+
+
+def side_by_side_parser(doc: str, n: int) -> argparse.ArgumentParser:
+    """Options of a side-by-side grasp benchmark: config, overrides, saved designs, how many,
+    repeats."""
+    ap = argparse.ArgumentParser(description=doc.split("\n")[0])
+    ap.add_argument("--config", default="configs/grasp_small.toml")
+    ap.add_argument("--set", action="append", default=[])
+    ap.add_argument("--designs", default="benchmarks/data/grasp_designs.npz")
+    ap.add_argument("--n", type=int, default=n)
+    ap.add_argument("--repeats", type=int, default=2)
+    return ap
+
+
+def saved_bodies(task, designs: str, n: int):
+    """``[n, nely, nelx]`` simulated bodies of the first ``n`` designs saved in ``designs``."""
+    saved = np.load(designs)
+    nodes, alive = (jnp.asarray(saved[k][:n]) for k in ("nodes", "alive"))
+    return jax.jit(jax.vmap(lambda nd, a: task.body(task.design(nd, a)[1])))(nodes, alive)
+
+
+def side_by_side(runs, rho, repeats: int):
+    """Each design of ``rho`` through every one-design program of ``runs`` (``r -> (values
+    [1], status [1], history)``, as ``GraspTask.simulate`` of ``r[None]``), alternating per
+    design, the fastest of ``repeats`` each. Compiles each program first. Returns seconds,
+    objective values and Newton iterations, each ``[len(runs), n_designs]``."""
+    for run in runs:
+        jax.block_until_ready(run(rho[0]))
+    times = np.full((len(runs), rho.shape[0]), np.inf)
+    values = np.zeros((len(runs), rho.shape[0]))
+    iterations = np.zeros((len(runs), rho.shape[0]), int)
+    for i in range(rho.shape[0]):
+        for _ in range(repeats):
+            for k, run in enumerate(runs):
+                t0 = time.perf_counter()
+                value, _, hist = jax.block_until_ready(run(rho[i]))
+                times[k, i] = min(times[k, i], time.perf_counter() - t0)
+                values[k, i] = float(value[0])
+                iterations[k, i] = int(np.sum(hist["iterations"]))
+    return times, values, iterations

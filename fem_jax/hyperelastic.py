@@ -7,8 +7,9 @@ energy is a sum of element energies::
     Psi(u) = sum_e s(rho_e) sum_q w_q W_e(H_q(u)),   H_q = grad u at Gauss point q,
 
 with ``w_q`` = Gauss weight x det(dX/dxi) x thickness (mm^3) and ``W_e`` the material's energy
-density. Gradients and element Hessians come from JAX autodiff of the element energy, batched
-over elements with ``vmap``.
+density. The gradient (the first Piola stress contracted with the shape-function gradients) and
+the element Hessians are in closed form in plane strain, autodiff of the element energy in plane
+stress, batched over elements.
 
 Void treatment (``VoidModel``), following Wang, Lazarov & Sigmund (2014), "Interpolation scheme
 for fictitious domain techniques and topology optimization of finite strain elastic problems",
@@ -50,12 +51,14 @@ import math
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.custom_derivatives import SymbolicZero
 
 from fem_jax.materials import (
     Material,
     linear_energy_density,
     linear_tangent,
     neo_hookean_energy_density,
+    neo_hookean_stress_plane_strain,
     neo_hookean_tangent_plane_strain,
 )
 from fem_jax.mesh import StructuredMesh
@@ -268,9 +271,42 @@ class ElasticTerm:
         return energies + self._on_material(self._corrections(u, data))
 
     def energy(self, u, data):
-        """Elastic energy (N mm) of displacement ``u [n_dofs]`` (mm)."""
+        """Elastic energy (N mm) of displacement ``u [n_dofs]`` (mm). Its derivative in ``u``
+        is :meth:`gradient` (closed form, exact to round-off), in the densities autodiff's."""
+        return _energy(self, u, self._rho(data))
+
+    def _energy_of(self, u, rho):
+        data = {"densities": rho}
         energy = jnp.sum(self._linear_energies(u, data))
         return energy + jnp.sum(self._corrections(u, data)) if self.nonlinear else energy
+
+    def gradient(self, u, data):
+        """``d energy / du`` ``[n_dofs]`` (N): the linear part's element forces ``s_e k_lin_e
+        u_e`` on every element plus, on the ``material_elements``, the correction's
+        ``sum_q w_q s_e gamma (P_NH(gamma H) - C_lin : gamma H) : dN/dX`` with the closed-form
+        stress (:func:`~fem_jax.materials.neo_hookean_stress_plane_strain`; autodiff of the
+        energy in plane stress), assembled. Zero stress where a Gauss point inverts, as
+        autodiff of the ``+inf`` energy gives."""
+        rho = self._rho(data)
+        if self.nonlinear and self.material.plane != "strain":
+            return jax.grad(self._energy_of)(u, rho)
+        edofs = jnp.asarray(self.mesh.element_dofs)
+        forces = jnp.einsum("e,eab,eb->ea", self.void.stiffness(rho).astype(u.dtype),
+                            jnp.asarray(self.k_lin, u.dtype), u[edofs])
+        g = jnp.zeros_like(u).at[edofs].add(forces)
+        if not self.nonlinear:
+            return g
+        idx = self.material_elements
+        h, ws, gamma = self._gauss_state(u, data, idx)
+        m = self.material
+        gh = gamma[:, None, None, None] * h
+        c_lin = jnp.asarray(linear_tangent(m.mu, m.lam, m.plane), u.dtype)
+        stress = gamma[:, None, None, None] * (neo_hookean_stress_plane_strain(gh, m.mu, m.kappa)
+                                               - jnp.einsum("ijkl,eqkl->eqij", c_lin, gh))
+        grads = jnp.asarray(self.grads if idx is None else self.grads[idx], u.dtype)
+        forces = jnp.einsum("eq,eqij,eqaj->eai", ws, stress, grads).reshape(-1, 8)
+        picked = edofs if idx is None else jnp.asarray(self.mesh.element_dofs[idx])
+        return g.at[picked].add(forces)
 
     def _correction(self, h, gamma):
         """``W_NH(gamma h) - W_lin(gamma h)`` (MPa) at one Gauss point."""
@@ -350,6 +386,29 @@ class ElasticTerm:
             jnp.broadcast_to(0.25 * m_el[:, None], (self.mesh.n_elements, 4))
         )
         return jnp.repeat(m_node, 2)
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
+def _energy(term, u, rho):
+    """``term``'s energy at ``u`` for densities ``rho [n_el]``, differentiated in ``u`` through
+    the closed-form :meth:`ElasticTerm.gradient` (the reverse pass of the energy's autodiff
+    cost 5x as much)."""
+    return term._energy_of(u, rho)
+
+
+def _energy_jvp(term, primals, tangents):
+    u, rho = primals
+    du, drho = tangents
+    value = term._energy_of(u, rho)
+    tangent = jnp.zeros_like(value)
+    if not isinstance(du, SymbolicZero):
+        tangent = tangent + jnp.vdot(term.gradient(u, {"densities": rho}), du)
+    if not isinstance(drho, SymbolicZero):
+        tangent = tangent + jax.jvp(lambda r: term._energy_of(u, r), (rho,), (drho,))[1]
+    return value, tangent
+
+
+_energy.defjvp(_energy_jvp, symbolic_zeros=True)
 
 
 def _first_positive_root(a, b, c):

@@ -30,7 +30,8 @@ import jax.numpy as jnp
 import numpy as np
 
 __all__ = ["Material", "linear_energy_density", "neo_hookean_energy_density",
-           "neo_hookean_tangent_plane_strain", "linear_tangent"]
+           "neo_hookean_stress_plane_strain", "neo_hookean_tangent_plane_strain",
+           "linear_tangent"]
 
 _MODELS = ("neo_hookean", "linear")
 _PLANES = ("strain", "stress")
@@ -160,6 +161,36 @@ def _log_f33_jvp(primals, tangents):
     return s, -w_sx / _d2w_ds2(s, j2, i1, mu, kappa)
 
 
+def _plane_strain_terms(H, mu, kappa):
+    """Per point of ``H [..., 2, 2]``: ``F``, whether ``J > 0``, ``J`` (1 where not),
+    ``I1 + 1``, ``B``, ``B'``, ``A'`` and ``cof F`` of ``W = A(J) + B(J) (I1 + 1)`` (see
+    :func:`neo_hookean_tangent_plane_strain`)."""
+    F = jnp.eye(2, dtype=H.dtype) + H
+    j = F[..., 0, 0] * F[..., 1, 1] - F[..., 0, 1] * F[..., 1, 0]
+    ok = j > 0
+    j = jnp.where(ok, j, 1.0)
+    i1p = jnp.sum(F * F, axis=(-2, -1)) + 1.0
+    b = 0.5 * mu * j ** (-2.0 / 3.0)
+    b1 = (-2.0 / 3.0) * b / j
+    a1 = 0.5 * kappa * (j - 1.0 / j)
+    cof = jnp.stack([jnp.stack([F[..., 1, 1], -F[..., 1, 0]], -1),
+                     jnp.stack([-F[..., 0, 1], F[..., 0, 0]], -1)], -2)
+    return F, ok, j, i1p, b, b1, a1, cof
+
+
+def neo_hookean_stress_plane_strain(H, mu, kappa):
+    """``dW / dH`` ``[..., 2, 2]`` (MPa, the first Piola stress) of the plane-strain
+    Neo-Hookean density at ``H [..., 2, 2]``, in closed form (equal to autodiff of
+    :func:`neo_hookean_energy_density`); zero where ``det(I + H) <= 0``.
+
+    With ``W = A(J) + B(J) (I1 + 1)`` as in :func:`neo_hookean_tangent_plane_strain`:
+    ``dW/dF = (A' + B' (I1 + 1)) cof F + 2 B F``.
+    """
+    F, ok, _, i1p, b, b1, a1, cof = _plane_strain_terms(H, mu, kappa)
+    p = (a1 + b1 * i1p)[..., None, None] * cof + (2.0 * b)[..., None, None] * F
+    return jnp.where(ok[..., None, None], p, 0.0)
+
+
 def neo_hookean_tangent_plane_strain(H, mu, kappa):
     """``d^2 W / dH^2`` ``[..., 2, 2, 2, 2]`` (MPa) of the plane-strain Neo-Hookean density at
     ``H [..., 2, 2]``, in closed form (equal to autodiff of :func:`neo_hookean_energy_density`);
@@ -171,18 +202,9 @@ def neo_hookean_tangent_plane_strain(H, mu, kappa):
         d2W = (A'' + B'' (I1 + 1)) cof F (x) cof F + (A' + B' (I1 + 1)) d2J
               + 2 B' (cof F (x) F + F (x) cof F) + 2 B I
     """
-    F = jnp.eye(2, dtype=H.dtype) + H
-    j = F[..., 0, 0] * F[..., 1, 1] - F[..., 0, 1] * F[..., 1, 0]
-    ok = j > 0
-    j = jnp.where(ok, j, 1.0)
-    i1p = jnp.sum(F * F, axis=(-2, -1)) + 1.0
-    b = 0.5 * mu * j ** (-2.0 / 3.0)
-    b1 = (-2.0 / 3.0) * b / j
+    F, ok, j, i1p, b, b1, a1, cof = _plane_strain_terms(H, mu, kappa)
     b2 = (-5.0 / 3.0) * b1 / j
-    a1 = 0.5 * kappa * (j - 1.0 / j)
     a2 = 0.5 * kappa * (1.0 + 1.0 / (j * j))
-    cof = jnp.stack([jnp.stack([F[..., 1, 1], -F[..., 1, 0]], -1),
-                     jnp.stack([-F[..., 0, 1], F[..., 0, 0]], -1)], -2)
     d2j = np.zeros((2, 2, 2, 2))
     d2j[0, 0, 1, 1] = d2j[1, 1, 0, 0] = 1.0
     d2j[0, 1, 1, 0] = d2j[1, 0, 0, 1] = -1.0

@@ -169,16 +169,20 @@ def test_project_psd_and_step_filter():
     assert float(term.max_step(jnp.zeros(mesh.n_dofs), jnp.asarray(-du), data)) == 1.0
 
 
+@pytest.mark.parametrize("order", ["stress", "tangent"])
 @pytest.mark.parametrize("scale", [1e-3, 0.1, 0.5, 1.0])
-def test_closed_form_tangent_matches_autodiff(scale):
-    """The plane-strain Neo-Hookean tangent in closed form equals autodiff's Hessian of the
-    energy density, from small strain to large (and inverted points, where both are 0)."""
-    from fem_jax.materials import neo_hookean_tangent_plane_strain
+def test_closed_form_stress_and_tangent_match_autodiff(scale, order):
+    """The plane-strain Neo-Hookean stress and tangent in closed form equal autodiff's first
+    and second derivatives of the energy density, from small strain to large (and inverted
+    points, where both are 0)."""
+    from fem_jax.materials import neo_hookean_stress_plane_strain, neo_hookean_tangent_plane_strain
 
     m = Material(E=1.5, nu=0.45)
     h = jnp.asarray(scale * np.random.default_rng(7).standard_normal((200, 2, 2)))
-    ref = jax.vmap(jax.hessian(lambda x: neo_hookean_energy_density(x, m.mu, m.kappa)))(h)
-    new = neo_hookean_tangent_plane_strain(h, m.mu, m.kappa)
+    derivative, closed_form = {"stress": (jax.grad, neo_hookean_stress_plane_strain),
+                               "tangent": (jax.hessian, neo_hookean_tangent_plane_strain)}[order]
+    ref = jax.vmap(derivative(lambda x: neo_hookean_energy_density(x, m.mu, m.kappa)))(h)
+    new = closed_form(h, m.mu, m.kappa)
     inverted = np.linalg.det(np.eye(2) + np.asarray(h)) <= 0
     assert (scale < 0.2) == (not inverted.any())
     np.testing.assert_array_equal(np.asarray(new)[inverted], 0.0)
@@ -200,8 +204,54 @@ def test_element_hessians_are_the_hessian_of_the_energy(plane):
     K = np.zeros((mesh.n_dofs, mesh.n_dofs))
     for e, d in enumerate(mesh.element_dofs):
         K[np.ix_(d, d)] += ke[e]
-    ref = np.asarray(jax.hessian(term.energy)(u, data))
+    # autodiff of the element energies: independent of the closed-form gradient and tangents
+    ref = np.asarray(jax.hessian(lambda x: jnp.sum(term.element_energies(x, data)))(u))
     np.testing.assert_allclose(K, ref, rtol=0, atol=1e-11 * np.abs(ref).max())
+    np.testing.assert_allclose(np.asarray(jax.hessian(term.energy)(u, data)), ref, rtol=0,
+                               atol=1e-11 * np.abs(ref).max())
+
+
+@pytest.mark.parametrize("plane, model, subset",
+                         [("strain", "neo_hookean", False), ("strain", "neo_hookean", True),
+                          ("stress", "neo_hookean", True), ("strain", "linear", False)])
+@pytest.mark.parametrize("amplitude", [0.05, 0.4])
+def test_gradient_is_the_derivative_of_the_energy(plane, model, subset, amplitude):
+    """The energy's derivative in u is the closed-form ``gradient``, equal to autodiff of the
+    element energies, on densities across the void threshold (0, just below and above 0.01,
+    faint, solid), at a large deformation and at one with inverted Gauss points (amplitude
+    0.4); its derivative in the densities and its Hessian-vector products are autodiff's."""
+    mesh = StructuredMesh(8, 5, 8.0, 5.0)
+    rng = np.random.default_rng(4)
+    rho = rng.choice([0.0, 0.0099, 0.0101, 0.011, 0.3, 1.0], size=mesh.n_elements)
+    inside = np.flatnonzero(rho > 0) if subset else None
+    term = ElasticTerm.create(mesh, Material(E=1.5, nu=0.45, plane=plane, model=model),
+                              material_elements=inside)
+    r = jnp.asarray(rho.reshape(mesh.shape))
+    u = jnp.asarray(amplitude * rng.standard_normal(mesh.n_dofs))
+    v = jnp.asarray(rng.standard_normal(mesh.n_dofs))
+
+    def reference(x, dens):
+        return jnp.sum(term.element_energies(x, {"densities": dens}))
+
+    g_ref = np.asarray(jax.grad(reference)(u, r))
+    inverted = not np.isfinite(float(reference(u, r)))
+    assert inverted == (amplitude > 0.2 and model == "neo_hookean")
+    atol = 1e-12 * np.abs(g_ref).max()
+    for g in (term.gradient(u, {"densities": r}), jax.grad(term.energy)(u, {"densities": r}),
+              jax.jit(jax.value_and_grad(term.energy))(u, {"densities": r})[1]):
+        assert np.all(np.isfinite(np.asarray(g)))
+        np.testing.assert_allclose(np.asarray(g), g_ref, rtol=0, atol=atol)
+    d_ref = np.asarray(jax.grad(reference, argnums=1)(u, r))
+    d_new = np.asarray(jax.grad(lambda dens: term.energy(u, {"densities": dens}))(r))
+    finite = np.isfinite(d_ref)  # an inverted element's energy is +inf, so is its derivative
+    assert finite.all() != inverted
+    np.testing.assert_array_equal(d_new[~finite], d_ref[~finite])
+    np.testing.assert_allclose(d_new[finite], d_ref[finite], rtol=0,
+                               atol=1e-12 * np.abs(d_ref[finite]).max())
+    hv_ref = jax.jvp(lambda x: jax.grad(reference)(x, r), (u,), (v,))[1]
+    hv_new = jax.jvp(lambda x: jax.grad(term.energy)(x, {"densities": r}), (u,), (v,))[1]
+    np.testing.assert_allclose(np.asarray(hv_new), np.asarray(hv_ref), rtol=0,
+                               atol=1e-11 * np.abs(np.asarray(hv_ref)).max())
 
 
 @pytest.mark.parametrize("outside", [0.0, 0.0099])
