@@ -19,26 +19,15 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false")
 
 import argparse  # noqa: E402
-import time  # noqa: E402
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
+from common import timed_repeats  # noqa: E402  (benchmarks/)
 
 from fem_jax.hyperelastic import ElasticTerm  # noqa: E402
 from pdns_jax.runtime import config as config_lib  # noqa: E402
 from pdns_jax.tasks import make_task  # noqa: E402
-
-
-def timed(fn, args, repeats):
-    """Median seconds of ``repeats`` calls of the compiled ``fn`` (after one warm-up)."""
-    jax.block_until_ready(fn(*args))
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        times.append(time.perf_counter() - t0)
-    return float(np.median(times))
 
 
 def flops_of(jitted, args):
@@ -83,13 +72,13 @@ def main():
     print("| kernel | MFLOP per call (XLA) | ms per call | GFLOP/s |\n|---|---:|---:|---:|")
     for name, fn in kernels.items():
         flops = flops_of(fn, (u, data))
-        sec = timed(fn, (u, data), args.repeats)
+        sec = float(np.median(timed_repeats(lambda a, f=fn: f(*a), (u, data), args.repeats)[2]))
         print(f"| {name} | {flops / 1e6:.2f} | {sec * 1e3:.3f} | {flops / sec / 1e9:.2f} |",
               flush=True)
     m = args.matmul
     a = jnp.asarray(np.random.default_rng(0).random((m, m)))
     mm = jax.jit(lambda x: x @ x)
-    sec = timed(mm, (a,), max(3, args.repeats // 4))
+    sec = float(np.median(timed_repeats(mm, a, max(3, args.repeats // 4))[2]))
     print(f"| dense matmul {m} x {m} (jax) | {2 * m**3 / 1e6:.0f} | {sec * 1e3:.1f} | "
           f"{2 * m**3 / sec / 1e9:.2f} |")
 
